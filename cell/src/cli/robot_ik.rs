@@ -1,0 +1,8 @@
+//! `cell ...` command: owned by its feature; replaced when that feature lands.
+
+#[derive(clap::Args, Debug)]
+pub struct IkArgs {}
+
+pub fn run(_args: &IkArgs, _json: bool) -> anyhow::Result<()> {
+    anyhow::bail!("this command is not implemented yet")
+}

@@ -1,0 +1,5 @@
+//! The cell controller: cell description, the pose pipeline, jobs, the calibration routine, the
+//! startup service and the command-line interface.
+
+pub mod cli;
+pub mod pose;

@@ -1,0 +1,1 @@
+//! The pose pipeline: point clouds, layered ICP, global registration, verification, metrics.

@@ -1,0 +1,1 @@
+//! Collision model (parry shapes), allowed-collision matrix, distance queries.

@@ -1,0 +1,1 @@
+//! Triangle meshes and their file formats (STL, OBJ, COLLADA).

@@ -1,0 +1,1 @@
+//! Time parameterization of joint paths under velocity and acceleration limits.
