@@ -1,1 +1,3 @@
-//! placeholder
+//! Drivers: the sensor trait and backends, the UR interfaces, serial peripherals.
+
+pub mod ur;
