@@ -3,6 +3,7 @@
 //! The codec is server-side capable (the emulator in `sim` reuses it): every package encodes and
 //! decodes in both directions for protocol versions 1 and 2.
 
+pub mod client;
 pub mod codec;
 pub mod recipe;
 pub mod types;
@@ -17,3 +18,7 @@ pub use types::{RtdeType, Value, VarType};
 
 /// The RTDE TCP port.
 pub const RTDE_PORT: u16 = 30004;
+pub use client::{
+    Backoff, InputSpec, InputWriter, LinkState, RtdeClient, RtdeConfig, RtdeError, RtdeStats,
+    Snapshot,
+};
