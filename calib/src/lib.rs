@@ -8,6 +8,8 @@
 
 pub mod handeye;
 pub mod lm;
+pub mod pnp;
+pub mod refine;
 pub mod se3;
 pub mod synth;
 
