@@ -24,7 +24,15 @@ pub struct Intrinsics {
 
 impl Intrinsics {
     pub fn pinhole(fx: f64, fy: f64, cx: f64, cy: f64) -> Self {
-        Intrinsics { fx, fy, cx, cy, distortion: [0.0; 5], width: None, height: None }
+        Intrinsics {
+            fx,
+            fy,
+            cx,
+            cy,
+            distortion: [0.0; 5],
+            width: None,
+            height: None,
+        }
     }
 
     /// Apply the distortion model to normalised coordinates (x/z, y/z).

@@ -23,7 +23,14 @@ impl PointCloud {
     /// An unordered cloud (height 1).
     pub fn unordered(points: Vec<[f32; 3]>, frame: impl Into<String>) -> Self {
         let width = points.len();
-        PointCloud { points, normals: None, colors: None, width, height: 1, frame: frame.into() }
+        PointCloud {
+            points,
+            normals: None,
+            colors: None,
+            width,
+            height: 1,
+            frame: frame.into(),
+        }
     }
 
     pub fn len(&self) -> usize {
@@ -40,7 +47,10 @@ impl PointCloud {
 
     /// Number of points with all three coordinates finite.
     pub fn valid_count(&self) -> usize {
-        self.points.iter().filter(|p| p.iter().all(|v| v.is_finite())).count()
+        self.points
+            .iter()
+            .filter(|p| p.iter().all(|v| v.is_finite()))
+            .count()
     }
 
     /// Check that the sizes agree with each other.
@@ -55,12 +65,20 @@ impl PointCloud {
         }
         if let Some(n) = &self.normals {
             if n.len() != self.points.len() {
-                return Err(format!("{} normals for {} points", n.len(), self.points.len()));
+                return Err(format!(
+                    "{} normals for {} points",
+                    n.len(),
+                    self.points.len()
+                ));
             }
         }
         if let Some(c) = &self.colors {
             if c.len() != self.points.len() {
-                return Err(format!("{} colours for {} points", c.len(), self.points.len()));
+                return Err(format!(
+                    "{} colours for {} points",
+                    c.len(),
+                    self.points.len()
+                ));
             }
         }
         Ok(())

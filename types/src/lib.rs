@@ -4,6 +4,7 @@
 //! belongs to them (parsing, validation, projection), nothing else.
 
 pub mod camera;
+pub mod cell;
 pub mod cloud;
 pub mod pose;
 

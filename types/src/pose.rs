@@ -9,7 +9,9 @@
 //! - `{ "matrix": [[r00, r01, r02, tx], …] }` (4×4 row-major homogeneous matrix)
 //! - `{ "ur_pose": [x, y, z, rx, ry, rz] }` (UR's rotation-vector pose)
 
-use nalgebra::{Isometry3, Matrix3, Matrix4, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix3, Matrix4, Quaternion, Rotation3, Translation3, UnitQuaternion, Vector3,
+};
 use serde::{Deserialize, Deserializer, Serialize, Serializer};
 use std::fmt;
 
@@ -24,11 +26,19 @@ pub struct Pose(pub Isometry3<f64>);
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum PoseError {
     #[error("{field}: value {index} is not finite ({value})")]
-    NotFinite { field: &'static str, index: usize, value: f64 },
+    NotFinite {
+        field: &'static str,
+        index: usize,
+        value: f64,
+    },
     #[error("rotation: quaternion has zero length")]
     ZeroQuaternion,
     #[error("{field}: expected {expected} numbers, got {got}")]
-    WrongLength { field: &'static str, expected: usize, got: usize },
+    WrongLength {
+        field: &'static str,
+        expected: usize,
+        got: usize,
+    },
     #[error("matrix: expected 4 rows of 4 numbers, got {0}")]
     MatrixShape(String),
     #[error("matrix: rotation part is not orthonormal with determinant +1 (error {0:.3e})")]
@@ -42,7 +52,11 @@ pub enum PoseError {
 fn check_finite(field: &'static str, values: &[f64]) -> Result<(), PoseError> {
     for (index, &value) in values.iter().enumerate() {
         if !value.is_finite() {
-            return Err(PoseError::NotFinite { field, index, value });
+            return Err(PoseError::NotFinite {
+                field,
+                index,
+                value,
+            });
         }
     }
     Ok(())
@@ -69,14 +83,20 @@ impl Pose {
             return Err(PoseError::ZeroQuaternion);
         }
         let rotation = UnitQuaternion::from_quaternion(q);
-        Ok(Pose(Isometry3::from_parts(Translation3::new(t[0], t[1], t[2]), rotation)))
+        Ok(Pose(Isometry3::from_parts(
+            Translation3::new(t[0], t[1], t[2]),
+            rotation,
+        )))
     }
 
     /// From UR's `[x, y, z, rx, ry, rz]` (rotation vector, radians).
     pub fn from_ur(p: [f64; 6]) -> Result<Self, PoseError> {
         check_finite("ur_pose", &p)?;
         let rotation = UnitQuaternion::from_scaled_axis(Vector3::new(p[3], p[4], p[5]));
-        Ok(Pose(Isometry3::from_parts(Translation3::new(p[0], p[1], p[2]), rotation)))
+        Ok(Pose(Isometry3::from_parts(
+            Translation3::new(p[0], p[1], p[2]),
+            rotation,
+        )))
     }
 
     /// From a 4×4 homogeneous matrix (row-major rows). The rotation block must be orthonormal
@@ -94,7 +114,9 @@ impl Pose {
         );
         let err = (r.transpose() * r - Matrix3::identity()).abs().max();
         if err > MATRIX_ORTHONORMAL_TOL || r.determinant() < 0.0 {
-            return Err(PoseError::NotRotation(err.max((r.determinant() - 1.0).abs())));
+            return Err(PoseError::NotRotation(
+                err.max((r.determinant() - 1.0).abs()),
+            ));
         }
         let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
         Ok(Pose(Isometry3::from_parts(
@@ -204,7 +226,11 @@ struct PoseOut {
 
 impl Serialize for Pose {
     fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
-        PoseOut { translation: self.translation(), rotation: self.quaternion_xyzw() }.serialize(s)
+        PoseOut {
+            translation: self.translation(),
+            rotation: self.quaternion_xyzw(),
+        }
+        .serialize(s)
     }
 }
 
@@ -219,7 +245,11 @@ struct PoseIn {
 }
 
 fn fixed<const N: usize>(field: &'static str, v: &[f64]) -> Result<[f64; N], PoseError> {
-    v.try_into().map_err(|_| PoseError::WrongLength { field, expected: N, got: v.len() })
+    v.try_into().map_err(|_| PoseError::WrongLength {
+        field,
+        expected: N,
+        got: v.len(),
+    })
 }
 
 impl TryFrom<PoseIn> for Pose {
@@ -284,7 +314,8 @@ mod tests {
 
     #[test]
     fn quaternion_is_normalised() {
-        let p: Pose = serde_json::from_str(r#"{"translation":[0,0,0],"rotation":[0,0,2,2]}"#).unwrap();
+        let p: Pose =
+            serde_json::from_str(r#"{"translation":[0,0,0],"rotation":[0,0,2,2]}"#).unwrap();
         let q = p.quaternion_xyzw();
         let n: f64 = q.iter().map(|v| v * v).sum();
         assert!((n - 1.0).abs() < 1e-15);
@@ -294,14 +325,29 @@ mod tests {
     #[test]
     fn bad_poses_are_errors() {
         let cases = [
-            (r#"{"translation":[0,0,0],"rotation":[0,0,0,0]}"#, "zero length"),
-            (r#"{"translation":[0,0],"rotation":[0,0,0,1]}"#, "expected 3 numbers, got 2"),
+            (
+                r#"{"translation":[0,0,0],"rotation":[0,0,0,0]}"#,
+                "zero length",
+            ),
+            (
+                r#"{"translation":[0,0],"rotation":[0,0,0,1]}"#,
+                "expected 3 numbers, got 2",
+            ),
             (r#"{"translation":[0,0,0]}"#, "`rotation` is missing"),
             (r#"{"ur_pose":[0,0,0,0,0]}"#, "expected 6 numbers"),
             (r#"{"matrix":[[1,0,0,0],[0,1,0,0],[0,0,1,0]]}"#, "4 rows"),
-            (r#"{"matrix":[[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#, "not orthonormal"),
-            (r#"{"matrix":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,1,1]]}"#, "last row"),
-            (r#"{"translation":[0,0,0],"rotation":[0,0,0,1],"extra":1}"#, "unknown field"),
+            (
+                r#"{"matrix":[[2,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1]]}"#,
+                "not orthonormal",
+            ),
+            (
+                r#"{"matrix":[[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,1,1]]}"#,
+                "last row",
+            ),
+            (
+                r#"{"translation":[0,0,0],"rotation":[0,0,0,1],"extra":1}"#,
+                "unknown field",
+            ),
         ];
         for (text, want) in cases {
             let err = serde_json::from_str::<Pose>(text).unwrap_err().to_string();
