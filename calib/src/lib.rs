@@ -6,6 +6,7 @@
 //! (x right, y down, z forward); the target frame has the board's inner corners in its z = 0
 //! plane, corner k at ((k % cols)·square, (k / cols)·square, 0).
 
+pub mod certificate;
 pub mod handeye;
 pub mod lm;
 pub mod pnp;
@@ -31,3 +32,6 @@ pub enum CalibError {
     #[error("solver failed: {0}")]
     Solver(String),
 }
+
+// Link the system OpenBLAS that clarabel's SDP cone uses.
+use openblas_src as _;
