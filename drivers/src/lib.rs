@@ -1,3 +1,4 @@
 //! Drivers: the sensor trait and backends, the UR interfaces, serial peripherals.
 
+pub mod sensor;
 pub mod ur;

@@ -45,18 +45,20 @@ fn duration_within_one_percent_of_toppra() {
             ..Default::default()
         };
         let timed = time_waypoints(&input.waypoints, &limits, &opts).unwrap();
-        assert_eq!(
-            timed.grid.len(),
-            e.grid_points,
-            "{}: same grid as toppra",
+        // Same grid as toppra, plus bisections where a limit was exceeded between grid points.
+        assert!(
+            timed.grid.len() >= e.grid_points,
+            "{}: grid smaller than toppra's",
             e.file
         );
         let rel = (timed.duration - e.duration) / e.duration;
         eprintln!(
-            "{}: ours {:.6} s, toppra {:.6} s, {:+.4} %",
+            "{}: ours {:.6} s (grid {}), toppra {:.6} s (grid {}), {:+.4} %",
             e.file,
             timed.duration,
+            timed.grid.len(),
             e.duration,
+            e.grid_points,
             100.0 * rel
         );
         assert!(

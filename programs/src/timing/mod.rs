@@ -111,8 +111,8 @@ pub struct TimingOptions {
     pub grid_segments: usize,
     /// Sample period in seconds (0.002 = 500 Hz). The duration is a whole number of periods.
     pub dt: f64,
-    /// How many times segments that exceed a limit between grid points are tightened and the
-    /// problem re-solved before the final uniform time scaling.
+    /// How many times the segments that exceed a limit between their grid points are bisected
+    /// and the problem re-solved before the final uniform time scaling.
     pub refine_iterations: usize,
     /// Refuse to sample more than this many points.
     pub max_samples: usize,
@@ -123,7 +123,7 @@ impl Default for TimingOptions {
         TimingOptions {
             grid_segments: 1000,
             dt: 0.002,
-            refine_iterations: 6,
+            refine_iterations: 10,
             max_samples: 20_000_000,
         }
     }
@@ -190,34 +190,47 @@ pub fn parameterize(
             "grid_segments must be at least 1".into(),
         ));
     }
-    let (grid, piece) = toppra::make_grid(&path, options.grid_segments);
-    let g = toppra::grid_data(&path, grid, piece, &limits.vmax, extra)?;
-    let segs = g.s.len() - 1;
-    let mut acc_scale = vec![1.0; segs];
-    let mut vel_scale = vec![1.0; segs];
-    const TOL: f64 = 1e-9;
-    let mut x;
-    let mut ratios;
+    let (mut grid, mut piece) = toppra::make_grid(&path, options.grid_segments);
+    const REFINE_TOL: f64 = 1e-4;
     let mut iter = 0;
-    loop {
-        x = toppra::solve(&g, &limits.amax, &acc_scale, &vel_scale)?;
-        ratios = profile::segment_ratios(&path, &g, &x, &limits.vmax, &limits.amax, extra);
-        let mut clean = true;
+    let (g, mut x, ratios) = loop {
+        let g = toppra::grid_data(&path, grid, piece, &limits.vmax, extra)?;
+        let x = toppra::solve(&g, &limits.amax)?;
+        let ratios = profile::segment_ratios(&path, &g, &x, &limits.vmax, &limits.amax, extra);
+        let segs = g.s.len() - 1;
+        // An interior grid point where the speed drops to (almost) zero is a discretization
+        // artifact (the limits never force a stop on a path with a tangent or curvature); the
+        // grid is too coarse there for the greedy pass, and next to the end at rest it stalls.
+        let xref = x.iter().cloned().fold(0.0, f64::max);
+        let low = |k: usize| k > 0 && k < segs && x[k] <= 1e-6 * xref;
+        // Small excesses (≤ REFINE_TOL) are left to the final uniform time scaling, which costs at most
+        // REFINE_TOL / 2 of the duration; bisecting them all would multiply the grid.
+        let bad = |i: usize| {
+            ratios.acc[i] > 1.0 + REFINE_TOL
+                || ratios.vel[i] > 1.0 + REFINE_TOL
+                || low(i)
+                || low(i + 1)
+        };
+        if iter >= options.refine_iterations || !(0..segs).any(bad) {
+            break (g, x, ratios);
+        }
+        // Bisect every segment that exceeds a limit between its grid points or touches such a stop,
+        // and solve again.
+        let (mut ng, mut np) = (Vec::with_capacity(segs + 64), Vec::with_capacity(segs + 64));
         for i in 0..segs {
-            if ratios.acc[i] > 1.0 + TOL {
-                acc_scale[i] /= ratios.acc[i] * (1.0 + 1e-6);
-                clean = false;
-            }
-            if ratios.vel[i] > 1.0 + TOL {
-                vel_scale[i] /= ratios.vel[i] * (1.0 + 1e-6);
-                clean = false;
+            ng.push(g.s[i]);
+            np.push(g.piece[i]);
+            if bad(i) {
+                ng.push(0.5 * (g.s[i] + g.s[i + 1]));
+                np.push(g.piece[i]);
             }
         }
-        if clean || iter >= options.refine_iterations {
-            break;
-        }
+        ng.push(g.s[segs]);
+        grid = ng;
+        piece = np;
         iter += 1;
-    }
+    };
+    let segs = g.s.len() - 1;
     let rv = ratios.vel.iter().cloned().fold(0.0, f64::max);
     let ra = ratios.acc.iter().cloned().fold(0.0, f64::max);
     if !(rv.is_finite() && ra.is_finite()) {
@@ -235,7 +248,7 @@ pub fn parameterize(
     let lambda = 1.0f64.max(rv).max(ra.sqrt());
     let raw = times[segs] * lambda;
     let periods = (raw / options.dt * (1.0 - 1e-12)).ceil().max(1.0);
-    if !(periods <= options.max_samples as f64 - 1.0) {
+    if periods.is_nan() || periods > options.max_samples as f64 - 1.0 {
         return Err(TimingError::TooManySamples {
             duration: raw,
             samples: periods + 1.0,

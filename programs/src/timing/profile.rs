@@ -5,7 +5,7 @@
 //! linear in `s`. Inside one spline piece the joint acceleration `q'' x + q' u` is then a
 //! quadratic in `s` and the joint speed `|q'| sqrt(x)` peaks where that acceleration vanishes:
 //! both maxima over a segment are found in closed form ([`segment_ratios`]). Segments that still
-//! exceed a limit get their limits tightened and the problem is solved again; whatever tiny excess
+//! exceed a limit are bisected and the problem is solved again; whatever tiny excess
 //! remains is removed by a uniform time scaling (velocity scales with `1/λ`, acceleration with
 //! `1/λ^2`), which also rounds the duration up to a whole number of sample periods.
 //!

@@ -111,7 +111,7 @@ pub(crate) fn grid_data(
             c.bounds(grid[i], &q, a, &mut pairs);
         }
         for &(ca, cc) in &pairs {
-            if !(cc >= 0.0) || !ca.is_finite() {
+            if cc.is_nan() || cc < 0.0 || !ca.is_finite() {
                 return Err(TimingError::BadExtraConstraint {
                     s: grid[i],
                     a: ca,
@@ -141,21 +141,13 @@ struct Row {
     c: f64,
 }
 
-/// Rows of stage `i` except those involving `K_{i+1}`: acceleration limits at both segment ends
-/// (scaled by `acc_scale`), velocity at `s_{i+1}`, and `x >= 0`, `x <= xmax_i`.
-fn stage_rows(
-    g: &GridData,
-    i: usize,
-    amax: &[f64],
-    acc_scale: f64,
-    vel_scale: f64,
-    rows: &mut Vec<Row>,
-) {
+/// Rows of stage `i` except those involving `K_{i+1}`: acceleration limits at both segment ends,
+/// velocity at `s_{i+1}`, and `x >= 0`, `x <= xmax_i`.
+fn stage_rows(g: &GridData, i: usize, amax: &[f64], rows: &mut Vec<Row>) {
     let dof = amax.len();
     let delta = g.s[i + 1] - g.s[i];
     rows.clear();
-    for j in 0..dof {
-        let lim = amax[j] * acc_scale;
+    for (j, &lim) in amax.iter().enumerate() {
         // At s_i: q' u + q'' x.
         let (p1, p2) = (g.d1[i * dof + j], g.d2[i * dof + j]);
         rows.push(Row {
@@ -178,16 +170,15 @@ fn stage_rows(
             c: lim,
         });
     }
-    let v2 = vel_scale * vel_scale;
     rows.push(Row {
         a: 0.0,
         b: 1.0,
-        c: g.xmax[i] * v2,
+        c: g.xmax[i],
     });
     rows.push(Row {
         a: 2.0 * delta,
         b: 1.0,
-        c: g.xmax[i + 1] * v2,
+        c: g.xmax[i + 1],
     });
     rows.push(Row {
         a: 0.0,
@@ -235,21 +226,15 @@ fn project_x(rows: &[Row]) -> Option<(f64, f64)> {
     Some((lo, hi))
 }
 
-/// Solve TOPP-RA on the grid. `acc_scale[i]` and `vel_scale[i]` (≤ 1) tighten the limits of
-/// segment `i`. Returns `x_i = s_dot^2` at every grid point, starting and ending at rest.
-pub(crate) fn solve(
-    g: &GridData,
-    amax: &[f64],
-    acc_scale: &[f64],
-    vel_scale: &[f64],
-) -> Result<Vec<f64>, TimingError> {
+/// Solve TOPP-RA on the grid. Returns `x_i = s_dot^2` at every grid point, starting and ending at rest.
+pub(crate) fn solve(g: &GridData, amax: &[f64]) -> Result<Vec<f64>, TimingError> {
     let n = g.s.len();
     let mut lo = vec![0.0; n];
     let mut hi = vec![0.0; n];
     let mut rows = Vec::with_capacity(4 * amax.len() + 5);
     // Backward pass: controllable sets, K_N = {0} (end at rest).
     for i in (0..n - 1).rev() {
-        stage_rows(g, i, amax, acc_scale[i], vel_scale[i], &mut rows);
+        stage_rows(g, i, amax, &mut rows);
         let delta = g.s[i + 1] - g.s[i];
         rows.push(Row {
             a: 2.0 * delta,
@@ -275,7 +260,7 @@ pub(crate) fn solve(
     // Forward pass: greedy, start at rest.
     let mut x = vec![0.0; n];
     for i in 0..n - 1 {
-        stage_rows(g, i, amax, acc_scale[i], vel_scale[i], &mut rows);
+        stage_rows(g, i, amax, &mut rows);
         let delta = g.s[i + 1] - g.s[i];
         let xi = x[i];
         let mut umax = (hi[i + 1] - xi) / (2.0 * delta);
