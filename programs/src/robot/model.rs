@@ -79,3 +79,132 @@ pub struct Joint {
     pub limits: Option<JointLimits>,
     pub mimic: Option<Mimic>,
 }
+
+/// A robot as read from a URDF: a tree of links connected by joints.
+///
+/// The joint-value vector `q` of [`Robot::link_poses`] holds one value per *active* joint
+/// (revolute, continuous or prismatic, and not a mimic), in URDF document order: see
+/// [`Robot::active_joints`]. Mimic joints follow their master; floating and planar joints are
+/// parsed but held at their origin.
+#[derive(Clone, Debug)]
+pub struct Robot {
+    pub name: String,
+    /// The URDF file it was read from (or the name given to a string source).
+    pub source: std::path::PathBuf,
+    pub links: Vec<Link>,
+    pub joints: Vec<Joint>,
+    /// The root link: the one link that is no joint's child.
+    pub root: LinkId,
+    /// The active joints, in URDF order: the order of the values in `q`.
+    pub active_joints: Vec<JointId>,
+    /// For every joint, its index in `q` (`None` for fixed, mimic, floating and planar joints).
+    pub q_index: Vec<Option<usize>>,
+    /// Links ordered parents first (root first): FK visits them in this order.
+    pub topo_order: Vec<LinkId>,
+    /// For every link, its child joints.
+    pub children: Vec<Vec<JointId>>,
+}
+
+impl JointKind {
+    /// Revolute, continuous or prismatic.
+    pub fn is_movable(self) -> bool {
+        matches!(self, JointKind::Revolute | JointKind::Continuous | JointKind::Prismatic)
+    }
+
+    /// The URDF spelling of the type.
+    pub fn urdf_name(self) -> &'static str {
+        match self {
+            JointKind::Fixed => "fixed",
+            JointKind::Revolute => "revolute",
+            JointKind::Continuous => "continuous",
+            JointKind::Prismatic => "prismatic",
+            JointKind::Floating => "floating",
+            JointKind::Planar => "planar",
+        }
+    }
+}
+
+impl Robot {
+    /// Number of active joints (the length of `q`).
+    pub fn dof(&self) -> usize {
+        self.active_joints.len()
+    }
+
+    pub fn link_id(&self, name: &str) -> Option<LinkId> {
+        self.links.iter().position(|l| l.name == name)
+    }
+
+    pub fn joint_id(&self, name: &str) -> Option<JointId> {
+        self.joints.iter().position(|j| j.name == name)
+    }
+
+    /// The link by name, or an error naming the link and the robot's links.
+    pub fn require_link(&self, name: &str) -> Result<LinkId, super::RobotError> {
+        self.link_id(name).ok_or_else(|| super::RobotError::UnknownLink {
+            link: name.to_string(),
+            known: self.links.iter().map(|l| l.name.clone()).collect(),
+        })
+    }
+
+    /// Names of the active joints, in `q` order.
+    pub fn active_joint_names(&self) -> Vec<&str> {
+        self.active_joints.iter().map(|&j| self.joints[j].name.as_str()).collect()
+    }
+
+    /// Lower and upper position limit of every active joint (`±inf` where the URDF gives none,
+    /// e.g. continuous joints).
+    pub fn position_limits(&self) -> Vec<(f64, f64)> {
+        self.active_joints.iter().map(|&j| self.joints[j].position_limits()).collect()
+    }
+
+    /// Number of active joints between the root and `link`.
+    pub fn active_joints_above(&self, link: LinkId) -> usize {
+        let mut n = 0;
+        let mut l = link;
+        while let Some(j) = self.links[l].parent_joint {
+            if self.q_index[j].is_some() {
+                n += 1;
+            }
+            l = self.joints[j].parent;
+        }
+        n
+    }
+
+    /// Number of joints (any kind) between the root and `link`.
+    pub fn depth(&self, link: LinkId) -> usize {
+        let mut n = 0;
+        let mut l = link;
+        while let Some(j) = self.links[l].parent_joint {
+            n += 1;
+            l = self.joints[j].parent;
+        }
+        n
+    }
+
+    /// The chain tip: the leaf link with the most active joints above it; ties are broken by
+    /// the total number of joints (so `tool0` wins over `flange`-side sensor frames with fewer
+    /// fixed joints); an exact tie is an error naming the candidates.
+    pub fn default_tip(&self) -> Result<LinkId, super::RobotError> {
+        let leaves: Vec<LinkId> =
+            (0..self.links.len()).filter(|&l| self.children[l].is_empty()).collect();
+        let key = |l: LinkId| (self.active_joints_above(l), self.depth(l));
+        let best = leaves.iter().map(|&l| key(l)).max().unwrap_or((0, 0));
+        let tied: Vec<LinkId> = leaves.into_iter().filter(|&l| key(l) == best).collect();
+        match tied.as_slice() {
+            [one] => Ok(*one),
+            _ => Err(super::RobotError::AmbiguousTip {
+                candidates: tied.iter().map(|&l| self.links[l].name.clone()).collect(),
+            }),
+        }
+    }
+}
+
+impl Joint {
+    /// Position limits: the URDF limits of revolute and prismatic joints, `±inf` otherwise.
+    pub fn position_limits(&self) -> (f64, f64) {
+        match (self.kind, self.limits) {
+            (JointKind::Revolute | JointKind::Prismatic, Some(l)) => (l.lower, l.upper),
+            _ => (f64::NEG_INFINITY, f64::INFINITY),
+        }
+    }
+}
