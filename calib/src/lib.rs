@@ -7,10 +7,12 @@
 //! plane, corner k at ((k % cols)·square, (k / cols)·square, 0).
 
 pub mod certificate;
+pub mod detect;
 pub mod handeye;
 pub mod lm;
 pub mod pnp;
 pub mod refine;
+pub mod render;
 pub mod se3;
 pub mod synth;
 
