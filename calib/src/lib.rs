@@ -9,6 +9,7 @@
 pub mod certificate;
 pub mod detect;
 pub mod handeye;
+pub mod intrinsics;
 pub mod lm;
 pub mod pnp;
 pub mod refine;
