@@ -157,3 +157,27 @@ fn near_180_and_tiny_motions_filtered() {
     let (et, er) = pose_error(&sol.camera, &s.camera);
     assert!(et < 1e-9 && er < 1e-9);
 }
+
+#[test]
+fn pairs_refinement_exact_and_not_worse_than_closed_form() {
+    use calib::refine::refine_pairs;
+    for setup in [Setup::EyeInHand, Setup::EyeToHand] {
+        let s = scene(setup, &BOARD, 12, 0.5, 70);
+        let pairs = s.pairs(0.0, 0.0, 0);
+        let sol = solve_pairs(setup, &pairs, Method::Tsai, &HandEyeOptions::default()).unwrap();
+        let r = refine_pairs(setup, &pairs, (&sol.camera, &sol.target));
+        let (et, er) = pose_error(&r.camera, &s.camera);
+        assert!(et < 1e-9 && er < 1e-9, "{et:e} {er:e}");
+        let mut sum_ref = 0.0;
+        let mut sum_cf = 0.0;
+        for seed in 0..8 {
+            let s = scene(setup, &BOARD, 15, 0.5, 80 + seed);
+            let pairs = s.pairs(0.5e-3, 0.05f64.to_radians(), seed);
+            let sol = solve_pairs(setup, &pairs, Method::Park, &HandEyeOptions::default()).unwrap();
+            let r = refine_pairs(setup, &pairs, (&sol.camera, &sol.target));
+            sum_ref += pose_error(&r.camera, &s.camera).0;
+            sum_cf += pose_error(&sol.camera, &s.camera).0;
+        }
+        assert!(sum_ref <= 1.1 * sum_cf, "{setup:?}: refined {sum_ref} closed form {sum_cf}");
+    }
+}
