@@ -1,0 +1,350 @@
+//! Servo streaming: a time-parameterized joint trajectory streamed with `servoj` at 500 Hz from
+//! a deadline-driven loop on a dedicated thread. Everything the loop needs is allocated before
+//! it starts; the loop itself does not allocate. Late cycles (woken after the deadline by more
+//! than a threshold), missed cycles (a whole period skipped) and underruns (a robot cycle that
+//! applied no new setpoint) are counted and reported, with the period error and the
+//! setpoint → acknowledge latency.
+
+use super::control::{ControlError, ServoStream};
+use std::time::{Duration, Instant};
+
+/// Joint samples at a fixed time step, from t = 0 (first sample) to (n-1)·dt (last sample).
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointTrajectory {
+    pub dt: f64,
+    pub q: Vec<[f64; 6]>,
+}
+
+impl JointTrajectory {
+    pub fn new(dt: f64, q: Vec<[f64; 6]>) -> Result<Self, ControlError> {
+        if !(dt.is_finite() && dt > 0.0) {
+            return Err(ControlError::InvalidArgument(format!(
+                "trajectory dt must be > 0, got {dt}"
+            )));
+        }
+        if q.is_empty() {
+            return Err(ControlError::InvalidArgument("empty trajectory".into()));
+        }
+        if let Some(i) = q.iter().position(|s| s.iter().any(|x| !x.is_finite())) {
+            return Err(ControlError::InvalidArgument(format!(
+                "trajectory sample {i} is not finite"
+            )));
+        }
+        Ok(JointTrajectory { dt, q })
+    }
+
+    pub fn duration(&self) -> f64 {
+        (self.q.len() - 1) as f64 * self.dt
+    }
+
+    /// Linear interpolation at time `t` (clamped to the ends). Does not allocate.
+    pub fn sample(&self, t: f64) -> [f64; 6] {
+        if t <= 0.0 {
+            return self.q[0];
+        }
+        let x = t / self.dt;
+        let i = x.floor() as usize;
+        if i + 1 >= self.q.len() {
+            return self.q[self.q.len() - 1];
+        }
+        let f = x - i as f64;
+        let (a, b) = (&self.q[i], &self.q[i + 1]);
+        std::array::from_fn(|k| a[k] + f * (b[k] - a[k]))
+    }
+}
+
+/// Settings of the streaming loop.
+#[derive(Debug, Clone)]
+pub struct StreamOptions {
+    /// Control period, 2 ms for 500 Hz.
+    pub period: Duration,
+    /// The loop sleeps until this long before each deadline, then spins.
+    pub spin: Duration,
+    /// A cycle that starts later than this after its deadline counts as late.
+    pub late_threshold: Duration,
+    /// Extra cycles holding the last sample, so the robot settles on it.
+    pub hold_cycles: usize,
+}
+
+impl Default for StreamOptions {
+    fn default() -> Self {
+        StreamOptions {
+            period: Duration::from_micros(2000),
+            spin: Duration::from_micros(300),
+            late_threshold: Duration::from_micros(100),
+            hold_cycles: 10,
+        }
+    }
+}
+
+/// Summary statistics in microseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Stats {
+    pub count: usize,
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+    pub mean: f64,
+}
+
+impl Stats {
+    /// Sorts `v` in place.
+    pub fn of(v: &mut [f64]) -> Stats {
+        if v.is_empty() {
+            return Stats::default();
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+        Stats {
+            count: v.len(),
+            p50: q(0.5),
+            p99: q(0.99),
+            max: v[v.len() - 1],
+            mean: v.iter().sum::<f64>() / v.len() as f64,
+        }
+    }
+}
+
+/// What a stream did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct StreamReport {
+    /// Setpoints written.
+    pub cycles: u64,
+    /// Cycles whose start was later than `late_threshold` after the deadline.
+    pub late_cycles: u64,
+    /// Deadlines skipped entirely because the loop woke more than a period late.
+    pub missed_cycles: u64,
+    /// Robot cycles (RTDE packages) in which the applied setpoint did not advance.
+    pub underruns: u64,
+    /// |actual − nominal| interval between consecutive writes, µs.
+    pub period_error_us: Stats,
+    /// Start of a cycle after its deadline, µs.
+    pub wake_latency_us: Stats,
+    /// Setpoint write → acknowledgement seen in the RTDE state, µs.
+    pub ack_latency_us: Stats,
+    /// The same in control periods.
+    pub ack_latency_cycles: Stats,
+    /// The error that ended the stream early, if any.
+    pub error: Option<String>,
+    pub seconds: f64,
+}
+
+const RING: usize = 1024;
+
+/// Pre-allocated streaming loop.
+pub struct ServoStreamer {
+    opts: StreamOptions,
+    period_err: Vec<f64>,
+    wake: Vec<f64>,
+    ack_us: Vec<f64>,
+    sent_at: Vec<Option<Instant>>,
+    sent_seq: Vec<i32>,
+    cycles: u64,
+    late: u64,
+    missed: u64,
+    underruns: u64,
+    seconds: f64,
+}
+
+impl ServoStreamer {
+    /// Allocates for a trajectory of `duration` seconds.
+    pub fn new(duration: f64, opts: StreamOptions) -> Self {
+        let n = (duration / opts.period.as_secs_f64()).ceil() as usize + opts.hold_cycles + 2;
+        ServoStreamer {
+            period_err: Vec::with_capacity(n),
+            wake: Vec::with_capacity(n),
+            ack_us: Vec::with_capacity(n),
+            sent_at: vec![None; RING],
+            sent_seq: vec![0; RING],
+            cycles: 0,
+            late: 0,
+            missed: 0,
+            underruns: 0,
+            seconds: 0.0,
+            opts,
+        }
+    }
+
+    /// Runs the loop on the calling thread (which must not be a tokio runtime thread): writes
+    /// `traj` sampled at the control period, deadline by deadline. Does not allocate.
+    pub fn run(
+        &mut self,
+        handle: &tokio::runtime::Handle,
+        servo: &mut ServoStream,
+        traj: &JointTrajectory,
+    ) -> Result<(), ControlError> {
+        let t0 = Instant::now();
+        let r = self.run_inner(handle, servo, traj);
+        self.seconds = t0.elapsed().as_secs_f64();
+        r
+    }
+
+    fn run_inner(
+        &mut self,
+        handle: &tokio::runtime::Handle,
+        servo: &mut ServoStream,
+        traj: &JointTrajectory,
+    ) -> Result<(), ControlError> {
+        let period = self.opts.period;
+        let p_s = period.as_secs_f64();
+        let total = (traj.duration() / p_s).ceil() as u64 + self.opts.hold_cycles as u64 + 1;
+        let start = Instant::now() + period;
+        let mut k: u64 = 0;
+        let mut prev_write: Option<Instant> = None;
+        let mut last_pkg = servo.state().seq;
+        let mut last_ack = servo.state().data.servo_ack;
+        let mut first_seq: Option<i32> = None;
+        while k < total {
+            let deadline = start + period.mul_f64(k as f64);
+            // sleep coarsely, then spin to the deadline
+            let now = Instant::now();
+            if deadline > now + self.opts.spin {
+                std::thread::sleep(deadline - now - self.opts.spin);
+            }
+            while Instant::now() < deadline {
+                std::hint::spin_loop();
+            }
+            let woke = Instant::now();
+            let lateness = woke - deadline;
+            if lateness >= period {
+                // skip the deadlines that passed, but always write the last sample
+                let skip = ((lateness.as_nanos() / period.as_nanos()) as u64).min(total - 1 - k);
+                self.missed += skip;
+                k += skip;
+            }
+            if lateness > self.opts.late_threshold {
+                self.late += 1;
+            }
+            if self.wake.len() < self.wake.capacity() {
+                self.wake.push(lateness.as_secs_f64() * 1e6);
+            }
+            let q = traj.sample(k as f64 * p_s);
+            let t_write = Instant::now();
+            let seq = servo.set_blocking(handle, &q)?;
+            first_seq.get_or_insert(seq);
+            let slot = (seq as u32 as usize) % RING;
+            self.sent_at[slot] = Some(t_write);
+            self.sent_seq[slot] = seq;
+            if let Some(p) = prev_write {
+                let err = ((t_write - p).as_secs_f64() - p_s).abs() * 1e6;
+                if self.period_err.len() < self.period_err.capacity() {
+                    self.period_err.push(err);
+                }
+            }
+            prev_write = Some(t_write);
+            self.cycles += 1;
+
+            // what the robot applied
+            let snap = servo.state();
+            if snap.seq != last_pkg {
+                let ack = snap.data.servo_ack;
+                let started = first_seq.is_some_and(|f| ack.wrapping_sub(f) >= 0);
+                if ack != last_ack {
+                    let slot = (ack as u32 as usize) % RING;
+                    if self.sent_seq[slot] == ack {
+                        if let Some(t) = self.sent_at[slot].take() {
+                            let lat = snap.received.saturating_duration_since(t).as_secs_f64();
+                            if self.ack_us.len() < self.ack_us.capacity() {
+                                self.ack_us.push(lat * 1e6);
+                            }
+                        }
+                    }
+                } else if started && seq.wrapping_sub(ack) > 0 {
+                    self.underruns += 1;
+                }
+                last_ack = ack;
+                last_pkg = snap.seq;
+                if snap.data.error_code == super::control::error_code::SERVO_TIMEOUT {
+                    return Err(ControlError::ServoTimeout);
+                }
+                if snap.data.safety_mode == 3 {
+                    return Err(ControlError::ProtectiveStop(
+                        super::SafetyMode::ProtectiveStop,
+                    ));
+                }
+                if snap.data.error_code == super::control::error_code::WATCHDOG {
+                    return Err(ControlError::WatchdogStopped(Duration::ZERO));
+                }
+            }
+            k += 1;
+        }
+        Ok(())
+    }
+
+    pub fn report(&self) -> StreamReport {
+        let p = self.opts.period.as_secs_f64() * 1e6;
+        let mut cyc: Vec<f64> = self.ack_us.iter().map(|x| x / p).collect();
+        StreamReport {
+            cycles: self.cycles,
+            late_cycles: self.late,
+            missed_cycles: self.missed,
+            underruns: self.underruns,
+            period_error_us: Stats::of(&mut self.period_err.clone()),
+            wake_latency_us: Stats::of(&mut self.wake.clone()),
+            ack_latency_us: Stats::of(&mut self.ack_us.clone()),
+            ack_latency_cycles: Stats::of(&mut cyc),
+            error: None,
+            seconds: self.seconds,
+        }
+    }
+}
+
+/// Streams `traj` through `servo` on a dedicated thread and returns the stream (for a stop) and
+/// the report; on an error the report says what happened before it.
+pub async fn stream_trajectory(
+    mut servo: ServoStream,
+    traj: JointTrajectory,
+    opts: StreamOptions,
+) -> (
+    ServoStream,
+    Result<StreamReport, (ControlError, StreamReport)>,
+) {
+    let handle = tokio::runtime::Handle::current();
+    let (tx, rx) = tokio::sync::oneshot::channel();
+    std::thread::Builder::new()
+        .name("servo-stream".into())
+        .spawn(move || {
+            let mut s = ServoStreamer::new(traj.duration(), opts);
+            let r = s.run(&handle, &mut servo, &traj);
+            let mut rep = s.report();
+            let out = match r {
+                Ok(()) => Ok(rep),
+                Err(e) => {
+                    rep.error = Some(e.to_string());
+                    Err((e, rep))
+                }
+            };
+            let _ = tx.send((servo, out));
+        })
+        .expect("spawn the streaming thread");
+    rx.await.expect("streaming thread ended without a result")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampling_is_exact_at_knots_and_linear_between() {
+        let t = JointTrajectory::new(0.01, vec![[0.0; 6], [1.0; 6], [3.0; 6]]).unwrap();
+        assert_eq!(t.duration(), 0.02);
+        assert_eq!(t.sample(0.0), [0.0; 6]);
+        assert_eq!(t.sample(0.01), [1.0; 6]);
+        assert!((t.sample(0.015)[3] - 2.0).abs() < 1e-12);
+        assert_eq!(t.sample(1.0), [3.0; 6]);
+        assert_eq!(t.sample(-1.0), [0.0; 6]);
+        assert!(JointTrajectory::new(0.0, vec![[0.0; 6]]).is_err());
+        assert!(JointTrajectory::new(0.01, vec![]).is_err());
+        assert!(JointTrajectory::new(0.01, vec![[f64::NAN; 6]]).is_err());
+    }
+
+    #[test]
+    fn stats_percentiles() {
+        let mut v: Vec<f64> = (1..=100).map(|x| x as f64).collect();
+        let s = Stats::of(&mut v);
+        assert_eq!(s.max, 100.0);
+        assert_eq!(s.p50, 51.0);
+        assert_eq!(s.p99, 99.0);
+        assert_eq!(Stats::of(&mut []).count, 0);
+    }
+}
