@@ -1,2 +1,3 @@
 //! placeholder
 pub mod parts;
+pub mod controller;

@@ -1,0 +1,557 @@
+//! The emulator process: the 500 Hz control thread and the TCP servers (dashboard, script
+//! ports, RTDE), all on configurable addresses.
+
+use super::core::{ContactEvent, Controller, ControllerConfig, TextMsg, DT};
+use super::dashboard;
+use super::kinematics::{ArmKinematics, ContactMonitor};
+use super::rtde::{encode_output, resolve_input, resolve_output, In, Inputs, Out};
+use super::state::RobotState;
+use drivers::ur::rtde::codec::{begin_data, finish_data};
+use drivers::ur::rtde::types::Value as RV;
+use drivers::ur::rtde::{
+    read_package, ClientPackage, ControllerVersion, MessageLevel, ProtocolVersion, RobotPackage, SetupField,
+    TextMessage, VarType,
+};
+use std::collections::HashMap;
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
+use std::time::{Duration, Instant};
+use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::{oneshot, watch};
+
+/// The URControl version the RTDE server reports (e-Series, 5.x).
+pub const URCONTROL_VERSION: ControllerVersion = ControllerVersion { major: 5, minor: 15, bugfix: 0, build: 120394 };
+
+/// Where the servers listen. Port 0 picks a free port (see [`EmulatorHandle`]).
+#[derive(Clone, Debug)]
+pub struct EmulatorConfig {
+    pub bind: IpAddr,
+    pub dashboard_port: u16,
+    /// Primary, secondary and real-time ports: all accept URScript.
+    pub script_ports: Vec<u16>,
+    pub rtde_port: u16,
+    pub controller: ControllerConfig,
+}
+
+impl Default for EmulatorConfig {
+    fn default() -> Self {
+        EmulatorConfig {
+            bind: IpAddr::V4(Ipv4Addr::LOCALHOST),
+            dashboard_port: 29999,
+            script_ports: vec![30001, 30002, 30003],
+            rtde_port: 30004,
+            controller: ControllerConfig::default(),
+        }
+    }
+}
+
+impl EmulatorConfig {
+    /// Every port 0 (ephemeral) on `bind`: for tests.
+    pub fn ephemeral(bind: IpAddr) -> Self {
+        EmulatorConfig { bind, dashboard_port: 0, script_ports: vec![0, 0, 0], rtde_port: 0, ..Default::default() }
+    }
+}
+
+enum Cmd {
+    Dashboard(String, oneshot::Sender<(String, bool)>),
+    Script(String),
+    Call(Box<dyn FnOnce(&mut Controller) + Send>),
+}
+
+struct Shared {
+    state: RobotState,
+    inputs: Inputs,
+    messages: Vec<(u64, TextMsg)>,
+    contacts: Vec<ContactEvent>,
+    /// input name → owning RTDE connection id
+    owners: HashMap<String, u64>,
+}
+
+/// Cycle timing collected by the control thread.
+#[derive(Clone, Debug, Default)]
+pub struct LoopStats {
+    /// Time `Controller::step` plus bookkeeping took, per cycle (s), last 10 000 cycles.
+    pub busy: Vec<f64>,
+    /// Cycles that started later than their deadline + 1 ms.
+    pub late_cycles: u64,
+}
+
+/// A running emulator.
+pub struct EmulatorHandle {
+    pub dashboard_addr: SocketAddr,
+    pub script_addrs: Vec<SocketAddr>,
+    pub rtde_addr: SocketAddr,
+    shared: Arc<Mutex<Shared>>,
+    cmd: mpsc::Sender<Cmd>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    tasks: Vec<tokio::task::JoinHandle<()>>,
+    stats: Arc<Mutex<LoopStats>>,
+}
+
+/// The emulated controller.
+pub struct Emulator;
+
+impl Emulator {
+    /// Binds every server, starts the control thread and returns at once. Must be called
+    /// inside a tokio runtime.
+    pub async fn start(
+        cfg: EmulatorConfig,
+        kin: Box<dyn ArmKinematics>,
+        monitor: Option<Box<dyn ContactMonitor>>,
+    ) -> std::io::Result<EmulatorHandle> {
+        let dash = TcpListener::bind((cfg.bind, cfg.dashboard_port)).await?;
+        let mut scripts = Vec::new();
+        for p in &cfg.script_ports {
+            scripts.push(TcpListener::bind((cfg.bind, *p)).await?);
+        }
+        let rtde = TcpListener::bind((cfg.bind, cfg.rtde_port)).await?;
+        let shared = Arc::new(Mutex::new(Shared {
+            state: RobotState::default(),
+            inputs: Inputs { slider: 1.0, ..Default::default() },
+            messages: Vec::new(),
+            contacts: Vec::new(),
+            owners: HashMap::new(),
+        }));
+        let (cmd_tx, cmd_rx) = mpsc::channel::<Cmd>();
+        let (tick_tx, tick_rx) = watch::channel(0u64);
+        let stop = Arc::new(AtomicBool::new(false));
+        let stats = Arc::new(Mutex::new(LoopStats::default()));
+        let thread = {
+            let (shared, stop, stats, ccfg) = (shared.clone(), stop.clone(), stats.clone(), cfg.controller.clone());
+            std::thread::Builder::new()
+                .name("ur-emulator-500hz".into())
+                .spawn(move || control_loop(ccfg, kin, monitor, shared, cmd_rx, tick_tx, stop, stats))?
+        };
+        // wait for the first published state
+        let mut rx = tick_rx.clone();
+        let _ = rx.changed().await;
+        let mut tasks = Vec::new();
+        let dashboard_addr = dash.local_addr()?;
+        {
+            let cmd = cmd_tx.clone();
+            tasks.push(tokio::spawn(async move {
+                while let Ok((sock, _)) = dash.accept().await {
+                    tokio::spawn(dashboard_conn(sock, cmd.clone()));
+                }
+            }));
+        }
+        let mut script_addrs = Vec::new();
+        for l in scripts {
+            script_addrs.push(l.local_addr()?);
+            let cmd = cmd_tx.clone();
+            tasks.push(tokio::spawn(async move {
+                while let Ok((sock, _)) = l.accept().await {
+                    tokio::spawn(script_conn(sock, cmd.clone()));
+                }
+            }));
+        }
+        let rtde_addr = rtde.local_addr()?;
+        {
+            let shared = shared.clone();
+            tasks.push(tokio::spawn(async move {
+                let mut next_id = 1u64;
+                while let Ok((sock, _)) = rtde.accept().await {
+                    let _ = sock.set_nodelay(true);
+                    tokio::spawn(rtde_conn(sock, next_id, shared.clone(), tick_rx.clone()));
+                    next_id += 1;
+                }
+            }));
+        }
+        Ok(EmulatorHandle {
+            dashboard_addr,
+            script_addrs,
+            rtde_addr,
+            shared,
+            cmd: cmd_tx,
+            stop,
+            thread: Some(thread),
+            tasks,
+            stats,
+        })
+    }
+}
+
+impl EmulatorHandle {
+    /// Ground truth: the controller state of the last cycle.
+    pub fn state(&self) -> RobotState {
+        self.shared.lock().map(|s| s.state).unwrap_or_default()
+    }
+
+    /// Every text message so far (script errors, textmsg, safety events), oldest first.
+    pub fn messages(&self) -> Vec<TextMsg> {
+        self.shared.lock().map(|s| s.messages.iter().map(|(_, m)| m.clone()).collect()).unwrap_or_default()
+    }
+
+    /// Every protective stop caused by contact, with the contact pairs.
+    pub fn contact_log(&self) -> Vec<ContactEvent> {
+        self.shared.lock().map(|s| s.contacts.clone()).unwrap_or_default()
+    }
+
+    /// Submits URScript as if sent to a script port.
+    pub fn submit_script(&self, text: &str) {
+        let _ = self.cmd.send(Cmd::Script(text.to_string()));
+    }
+
+    /// Runs a dashboard command in-process.
+    pub async fn dashboard(&self, line: &str) -> String {
+        let (tx, rx) = oneshot::channel();
+        if self.cmd.send(Cmd::Dashboard(line.to_string(), tx)).is_err() {
+            return String::new();
+        }
+        rx.await.map(|r| r.0).unwrap_or_default()
+    }
+
+    /// Runs `f` on the controller inside the control thread (between cycles).
+    pub fn with_controller(&self, f: impl FnOnce(&mut Controller) + Send + 'static) {
+        let _ = self.cmd.send(Cmd::Call(Box::new(f)));
+    }
+
+    pub fn loop_stats(&self) -> LoopStats {
+        self.stats.lock().map(|s| s.clone()).unwrap_or_default()
+    }
+
+    /// Stops the control thread and every server.
+    pub fn shutdown(mut self) {
+        self.stop_all();
+    }
+
+    fn stop_all(&mut self) {
+        self.stop.store(true, Ordering::SeqCst);
+        for t in self.tasks.drain(..) {
+            t.abort();
+        }
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+impl Drop for EmulatorHandle {
+    fn drop(&mut self) {
+        self.stop_all();
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn control_loop(
+    cfg: ControllerConfig,
+    kin: Box<dyn ArmKinematics>,
+    monitor: Option<Box<dyn ContactMonitor>>,
+    shared: Arc<Mutex<Shared>>,
+    cmds: mpsc::Receiver<Cmd>,
+    tick: watch::Sender<u64>,
+    stop: Arc<AtomicBool>,
+    stats: Arc<Mutex<LoopStats>>,
+) {
+    let mut c = Controller::new(cfg, kin, monitor);
+    let mut seen_msgs = 0u64;
+    let mut seen_contacts = 0usize;
+    let period = Duration::from_secs_f64(DT);
+    let start = Instant::now();
+    let mut n: u32 = 0;
+    let mut busy = vec![0.0f64; 10_000];
+    let mut late = 0u64;
+    while !stop.load(Ordering::Relaxed) {
+        let t0 = Instant::now();
+        while let Ok(cmd) = cmds.try_recv() {
+            match cmd {
+                Cmd::Dashboard(line, reply) => {
+                    let r = dashboard::handle(&mut c, &line);
+                    let _ = reply.send(r);
+                }
+                Cmd::Script(text) => {
+                    let _ = c.submit_script(&text);
+                }
+                Cmd::Call(f) => f(&mut c),
+            }
+        }
+        if let Ok(mut s) = shared.lock() {
+            s.inputs.apply(&mut c.st);
+        }
+        c.step();
+        if let Ok(mut s) = shared.lock() {
+            s.state = c.st;
+            if c.message_count != seen_msgs {
+                let new = (c.message_count - seen_msgs).min(c.messages.len() as u64) as usize;
+                let skip = c.messages.len() - new;
+                for m in c.messages.iter().skip(skip) {
+                    seen_msgs += 1;
+                    s.messages.push((seen_msgs, m.clone()));
+                }
+                seen_msgs = c.message_count;
+            }
+            if c.contact_log.len() != seen_contacts {
+                s.contacts.extend_from_slice(&c.contact_log[seen_contacts..]);
+                seen_contacts = c.contact_log.len();
+            }
+        }
+        tick.send_replace(c.st.cycle);
+        let used = t0.elapsed().as_secs_f64();
+        c.st.execution_time = used;
+        let len = busy.len();
+        busy[(n as usize) % len] = used;
+        n = n.wrapping_add(1);
+        if n % 500 == 0 {
+            if let Ok(mut st) = stats.lock() {
+                st.busy.clear();
+                st.busy.extend_from_slice(&busy[..(n as usize).min(busy.len())]);
+                st.late_cycles = late;
+            }
+        }
+        // absolute deadlines: no drift, a late cycle does not shift the following ones
+        let deadline = start + period * n;
+        let now = Instant::now();
+        if now < deadline {
+            std::thread::sleep(deadline - now);
+        } else if now > deadline + Duration::from_millis(1) {
+            late += 1;
+        }
+    }
+}
+
+async fn dashboard_conn(sock: TcpStream, cmd: mpsc::Sender<Cmd>) {
+    let (r, mut w) = sock.into_split();
+    if w.write_all(format!("{}\n", dashboard::GREETING).as_bytes()).await.is_err() {
+        return;
+    }
+    let mut lines = BufReader::new(r).lines();
+    while let Ok(Some(line)) = lines.next_line().await {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let (tx, rx) = oneshot::channel();
+        if cmd.send(Cmd::Dashboard(line, tx)).is_err() {
+            return;
+        }
+        let Ok((reply, close)) = rx.await else { return };
+        if w.write_all(format!("{reply}\n").as_bytes()).await.is_err() || close {
+            return;
+        }
+    }
+}
+
+/// Whether `text` is an incomplete program (a block still open at the end).
+fn incomplete(text: &str) -> bool {
+    matches!(super::script::parse(text), Err(e) if e.message.contains("missing 'end'"))
+}
+
+async fn script_conn(sock: TcpStream, cmd: mpsc::Sender<Cmd>) {
+    let mut lines = BufReader::new(sock).lines();
+    let mut buf = String::new();
+    while let Ok(Some(line)) = lines.next_line().await {
+        buf.push_str(&line);
+        buf.push('\n');
+        if buf.trim().is_empty() {
+            buf.clear();
+            continue;
+        }
+        if !incomplete(&buf) {
+            let _ = cmd.send(Cmd::Script(std::mem::take(&mut buf)));
+        }
+    }
+    if !buf.trim().is_empty() {
+        let _ = cmd.send(Cmd::Script(buf));
+    }
+}
+
+struct OutRecipe {
+    id: u8,
+    fields: Vec<(Out, VarType)>,
+    frequency: f64,
+}
+
+async fn rtde_conn(sock: TcpStream, conn_id: u64, shared: Arc<Mutex<Shared>>, mut tick: watch::Receiver<u64>) {
+    let (mut r, mut w) = sock.into_split();
+    let (in_tx, mut in_rx) = tokio::sync::mpsc::channel::<(u8, Vec<u8>)>(64);
+    // reader task: decodes client packages, forwards them
+    let reader = tokio::spawn(async move {
+        let mut buf = Vec::new();
+        loop {
+            match read_package(&mut r, &mut buf).await {
+                Ok(t) => {
+                    if in_tx.send((t, buf.clone())).await.is_err() {
+                        return;
+                    }
+                }
+                Err(_) => return,
+            }
+        }
+    });
+    let mut version = ProtocolVersion::V1;
+    let mut out: Option<OutRecipe> = None;
+    let mut inputs: HashMap<u8, Vec<(In, VarType)>> = HashMap::new();
+    let mut next_in_id = 1u8;
+    let mut streaming = false;
+    let mut wbuf: Vec<u8> = Vec::with_capacity(4096);
+    let mut last_msg = shared.lock().map(|s| s.messages.len()).unwrap_or(0);
+    let mut last_sent_cycle = 0u64;
+    let mut acc = 0.0f64;
+    'conn: loop {
+        tokio::select! {
+            pkg = in_rx.recv() => {
+                let Some((t, payload)) = pkg else { break 'conn };
+                let p = match ClientPackage::decode(t, &payload, version) {
+                    Ok(p) => p,
+                    Err(e) => {
+                        tracing::debug!("rtde: bad package from client {conn_id}: {e}");
+                        continue;
+                    }
+                };
+                let reply = match p {
+                    ClientPackage::RequestProtocolVersion(v) => {
+                        let ok = ProtocolVersion::from_u16(v);
+                        if let Ok(v) = ok {
+                            version = v;
+                        }
+                        Some(RobotPackage::ProtocolVersionAccepted(ok.is_ok()))
+                    }
+                    ClientPackage::GetUrControlVersion => Some(RobotPackage::UrControlVersion(URCONTROL_VERSION)),
+                    ClientPackage::TextMessage(m) => {
+                        tracing::info!(source = %m.source, "rtde client message: {}", m.message);
+                        None
+                    }
+                    ClientPackage::SetupOutputs { frequency, variables } => {
+                        let f = frequency.unwrap_or(125.0);
+                        let mut fields = Vec::new();
+                        let mut reply_fields = Vec::new();
+                        for v in &variables {
+                            match resolve_output(v.trim()) {
+                                Some((o, ty)) => {
+                                    fields.push((o, ty));
+                                    reply_fields.push(SetupField::Type(ty));
+                                }
+                                None => reply_fields.push(SetupField::NotFound),
+                            }
+                        }
+                        let ok = fields.len() == variables.len() && f > 0.0 && f <= URCONTROL_VERSION.max_frequency() && !variables.is_empty();
+                        if ok {
+                            out = Some(OutRecipe { id: 1, fields, frequency: f });
+                        }
+                        let recipe_id = if version == ProtocolVersion::V2 { Some(if ok { 1 } else { 0 }) } else { None };
+                        Some(RobotPackage::SetupOutputs { recipe_id, fields: reply_fields })
+                    }
+                    ClientPackage::SetupInputs { variables } => {
+                        let mut fields = Vec::new();
+                        let mut reply_fields = Vec::new();
+                        if let Ok(s) = shared.lock() {
+                            for v in &variables {
+                                let v = v.trim();
+                                match resolve_input(v) {
+                                    Some(_) if s.owners.get(v).is_some_and(|o| *o != conn_id) => reply_fields.push(SetupField::InUse),
+                                    Some((i, ty)) => {
+                                        fields.push((i, ty));
+                                        reply_fields.push(SetupField::Type(ty));
+                                    }
+                                    None => reply_fields.push(SetupField::NotFound),
+                                }
+                            }
+                        }
+                        let ok = fields.len() == variables.len() && !variables.is_empty();
+                        let id = if ok {
+                            if let Ok(mut s) = shared.lock() {
+                                for v in &variables {
+                                    s.owners.insert(v.trim().to_string(), conn_id);
+                                }
+                            }
+                            let id = next_in_id;
+                            inputs.insert(id, fields);
+                            next_in_id = next_in_id.wrapping_add(1).max(1);
+                            id
+                        } else {
+                            0
+                        };
+                        Some(RobotPackage::SetupInputs { recipe_id: id, fields: reply_fields })
+                    }
+                    ClientPackage::Start => {
+                        streaming = out.is_some();
+                        acc = 0.0;
+                        Some(RobotPackage::Start(streaming))
+                    }
+                    ClientPackage::Pause => {
+                        streaming = false;
+                        Some(RobotPackage::Pause(true))
+                    }
+                    ClientPackage::Data { recipe_id, payload } => {
+                        if let Some(fields) = inputs.get(&recipe_id) {
+                            let mut cur: &[u8] = &payload;
+                            let mut vals = Vec::with_capacity(fields.len());
+                            for (_, ty) in fields {
+                                match RV::decode(*ty, &mut cur) {
+                                    Ok(v) => vals.push(v),
+                                    Err(_) => break,
+                                }
+                            }
+                            if vals.len() == fields.len() && cur.is_empty() {
+                                if let Ok(mut s) = shared.lock() {
+                                    for ((f, _), v) in fields.iter().zip(vals) {
+                                        s.inputs.set(*f, v);
+                                    }
+                                }
+                            } else {
+                                tracing::debug!("rtde: input package for recipe {recipe_id} has the wrong size");
+                            }
+                        }
+                        None
+                    }
+                };
+                if let Some(rp) = reply {
+                    if rp.encode_into(version, &mut wbuf).is_err() || w.write_all(&wbuf).await.is_err() {
+                        break 'conn;
+                    }
+                }
+            }
+            changed = tick.changed() => {
+                if changed.is_err() {
+                    break 'conn;
+                }
+                let cycle = *tick.borrow_and_update();
+                // text messages (script errors etc.) go to every client
+                let msgs: Vec<TextMsg> = match shared.lock() {
+                    Ok(s) if s.messages.len() > last_msg => {
+                        let m = s.messages[last_msg..].iter().map(|(_, m)| m.clone()).collect();
+                        last_msg = s.messages.len();
+                        m
+                    }
+                    _ => Vec::new(),
+                };
+                for m in msgs {
+                    let tm = RobotPackage::TextMessage(TextMessage { level: MessageLevel::from_u8(m.level), message: m.message.chars().take(250).collect(), source: m.source.chars().take(250).collect() });
+                    if tm.encode_into(version, &mut wbuf).is_ok() && w.write_all(&wbuf).await.is_err() {
+                        break 'conn;
+                    }
+                }
+                let Some(rec) = &out else { continue };
+                if !streaming {
+                    continue;
+                }
+                // decimate the 500 Hz cycle to the recipe frequency; skipped cycles (late
+                // wake-ups) are dropped, only the newest state is sent
+                let cycles = cycle.saturating_sub(last_sent_cycle).max(1);
+                last_sent_cycle = cycle;
+                acc += rec.frequency * DT * cycles as f64;
+                if acc + 1e-9 < 1.0 {
+                    continue;
+                }
+                acc = (acc - 1.0).min(1.0);
+                let st = match shared.lock() {
+                    Ok(s) => s.state,
+                    Err(_) => break 'conn,
+                };
+                begin_data(&mut wbuf, if version == ProtocolVersion::V2 { Some(rec.id) } else { None });
+                for (o, ty) in &rec.fields {
+                    encode_output(*o, *ty, &st, &mut wbuf);
+                }
+                if finish_data(&mut wbuf).is_err() || w.write_all(&wbuf).await.is_err() {
+                    break 'conn;
+                }
+            }
+        }
+    }
+    reader.abort();
+    if let Ok(mut s) = shared.lock() {
+        s.owners.retain(|_, o| *o != conn_id);
+    }
+}
