@@ -13,9 +13,10 @@ use nalgebra::{Isometry3, Matrix6xX, Translation3, Unit, UnitQuaternion, Vector3
 #[inline]
 pub fn joint_motion(kind: JointKind, axis: &Unit<Vector3<f64>>, v: f64) -> Isometry3<f64> {
     match kind {
-        JointKind::Revolute | JointKind::Continuous => {
-            Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(axis, v))
-        }
+        JointKind::Revolute | JointKind::Continuous => Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(axis, v),
+        ),
         JointKind::Prismatic => Isometry3::from_parts(
             Translation3::from(axis.into_inner() * v),
             UnitQuaternion::identity(),
@@ -34,7 +35,11 @@ fn check_q(names: impl Fn(usize) -> String, n: usize, q: &[f64]) -> Result<(), R
     }
     for (index, &value) in q.iter().enumerate() {
         if !value.is_finite() {
-            return Err(RobotError::NotFinite { index, name: names(index), value });
+            return Err(RobotError::NotFinite {
+                index,
+                name: names(index),
+                value,
+            });
         }
     }
     Ok(())
@@ -58,7 +63,11 @@ impl Robot {
 
     /// Check a joint vector: length [`Robot::dof`] and finite values.
     pub fn check_q(&self, q: &[f64]) -> Result<(), RobotError> {
-        check_q(|i| self.joints[self.active_joints[i]].name.clone(), self.dof(), q)
+        check_q(
+            |i| self.joints[self.active_joints[i]].name.clone(),
+            self.dof(),
+            q,
+        )
     }
 
     /// `T_root_link` for every link, indexed by [`LinkId`].
@@ -71,10 +80,16 @@ impl Robot {
     /// Allocation-free [`Robot::link_poses`]: `out` must hold one pose per link.
     pub fn link_poses_into(&self, q: &[f64], out: &mut [Isometry3<f64>]) -> Result<(), RobotError> {
         self.check_q(q)?;
-        assert_eq!(out.len(), self.links.len(), "link_poses_into: out must hold one pose per link");
+        assert_eq!(
+            out.len(),
+            self.links.len(),
+            "link_poses_into: out must hold one pose per link"
+        );
         out[self.root] = Isometry3::identity();
         for &l in &self.topo_order[1..] {
-            let j = &self.joints[self.links[l].parent_joint.expect("non-root links have a parent")];
+            let j = &self.joints[self.links[l]
+                .parent_joint
+                .expect("non-root links have a parent")];
             let v = self.joint_value(self.links[l].parent_joint.unwrap_or(0), q);
             out[l] = out[j.parent] * j.origin * joint_motion(j.kind, &j.axis, v);
         }
@@ -205,13 +220,19 @@ impl Chain {
                 }
             }
         }
-        let limits = joints.iter().map(|&j| robot.joints[j].position_limits()).collect();
+        let limits = joints
+            .iter()
+            .map(|&j| robot.joints[j].position_limits())
+            .collect();
         Ok(Chain {
             base,
             tip,
             base_name: robot.links[base].name.clone(),
             tip_name: robot.links[tip].name.clone(),
-            joint_names: joints.iter().map(|&j| robot.joints[j].name.clone()).collect(),
+            joint_names: joints
+                .iter()
+                .map(|&j| robot.joints[j].name.clone())
+                .collect(),
             joints,
             limits,
             fixed,
@@ -233,9 +254,15 @@ impl Chain {
     fn motion(&self, m: &ChainMotion, q: &[f64]) -> Isometry3<f64> {
         let v = m.multiplier * q[m.var] + m.offset;
         if m.prismatic {
-            Isometry3::from_parts(Translation3::from(m.axis.into_inner() * v), UnitQuaternion::identity())
+            Isometry3::from_parts(
+                Translation3::from(m.axis.into_inner() * v),
+                UnitQuaternion::identity(),
+            )
         } else {
-            Isometry3::from_parts(Translation3::identity(), UnitQuaternion::from_axis_angle(&m.axis, v))
+            Isometry3::from_parts(
+                Translation3::identity(),
+                UnitQuaternion::from_axis_angle(&m.axis, v),
+            )
         }
     }
 
@@ -274,7 +301,11 @@ impl Chain {
             jac.fill(0.0);
         }
         for (m, (o, w)) in self.motions.iter().zip(frames.iter()) {
-            let (lin, ang) = if m.prismatic { (*w, Vector3::zeros()) } else { (w.cross(&(p - o)), *w) };
+            let (lin, ang) = if m.prismatic {
+                (*w, Vector3::zeros())
+            } else {
+                (w.cross(&(p - o)), *w)
+            };
             let mut col = jac.column_mut(m.var);
             for r in 0..3 {
                 col[r] += m.multiplier * lin[r];
@@ -293,7 +324,9 @@ impl Chain {
 
     /// Whether every value is within its joint's limits (with tolerance `tol`).
     pub fn within_limits(&self, q: &[f64], tol: f64) -> bool {
-        q.iter().zip(&self.limits).all(|(&v, &(lo, hi))| v >= lo - tol && v <= hi + tol)
+        q.iter()
+            .zip(&self.limits)
+            .all(|(&v, &(lo, hi))| v >= lo - tol && v <= hi + tol)
     }
 }
 

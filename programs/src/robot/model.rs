@@ -14,12 +14,22 @@ pub type JointId = usize;
 #[derive(Clone, Debug, PartialEq)]
 pub enum GeometrySpec {
     /// Full side lengths (m).
-    Box { size: [f64; 3] },
+    Box {
+        size: [f64; 3],
+    },
     /// Along the geometry frame's z axis, centred on its origin.
-    Cylinder { radius: f64, length: f64 },
-    Sphere { radius: f64 },
+    Cylinder {
+        radius: f64,
+        length: f64,
+    },
+    Sphere {
+        radius: f64,
+    },
     /// A mesh file, already resolved to a path on disk, with its per-axis scale.
-    Mesh { path: std::path::PathBuf, scale: [f64; 3] },
+    Mesh {
+        path: std::path::PathBuf,
+        scale: [f64; 3],
+    },
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -108,7 +118,10 @@ pub struct Robot {
 impl JointKind {
     /// Revolute, continuous or prismatic.
     pub fn is_movable(self) -> bool {
-        matches!(self, JointKind::Revolute | JointKind::Continuous | JointKind::Prismatic)
+        matches!(
+            self,
+            JointKind::Revolute | JointKind::Continuous | JointKind::Prismatic
+        )
     }
 
     /// The URDF spelling of the type.
@@ -140,21 +153,28 @@ impl Robot {
 
     /// The link by name, or an error naming the link and the robot's links.
     pub fn require_link(&self, name: &str) -> Result<LinkId, super::RobotError> {
-        self.link_id(name).ok_or_else(|| super::RobotError::UnknownLink {
-            link: name.to_string(),
-            known: self.links.iter().map(|l| l.name.clone()).collect(),
-        })
+        self.link_id(name)
+            .ok_or_else(|| super::RobotError::UnknownLink {
+                link: name.to_string(),
+                known: self.links.iter().map(|l| l.name.clone()).collect(),
+            })
     }
 
     /// Names of the active joints, in `q` order.
     pub fn active_joint_names(&self) -> Vec<&str> {
-        self.active_joints.iter().map(|&j| self.joints[j].name.as_str()).collect()
+        self.active_joints
+            .iter()
+            .map(|&j| self.joints[j].name.as_str())
+            .collect()
     }
 
     /// Lower and upper position limit of every active joint (`±inf` where the URDF gives none,
     /// e.g. continuous joints).
     pub fn position_limits(&self) -> Vec<(f64, f64)> {
-        self.active_joints.iter().map(|&j| self.joints[j].position_limits()).collect()
+        self.active_joints
+            .iter()
+            .map(|&j| self.joints[j].position_limits())
+            .collect()
     }
 
     /// Number of active joints between the root and `link`.
@@ -185,8 +205,9 @@ impl Robot {
     /// the total number of joints (so `tool0` wins over `flange`-side sensor frames with fewer
     /// fixed joints); an exact tie is an error naming the candidates.
     pub fn default_tip(&self) -> Result<LinkId, super::RobotError> {
-        let leaves: Vec<LinkId> =
-            (0..self.links.len()).filter(|&l| self.children[l].is_empty()).collect();
+        let leaves: Vec<LinkId> = (0..self.links.len())
+            .filter(|&l| self.children[l].is_empty())
+            .collect();
         let key = |l: LinkId| (self.active_joints_above(l), self.depth(l));
         let best = leaves.iter().map(|&l| key(l)).max().unwrap_or((0, 0));
         let tied: Vec<LinkId> = leaves.into_iter().filter(|&l| key(l) == best).collect();

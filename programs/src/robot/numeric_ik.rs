@@ -74,7 +74,10 @@ impl<'a> NumericIk<'a> {
     fn bounds(&self, i: usize) -> (f64, f64) {
         let (lo, hi) = self.chain.limits[i];
         let r = self.options.unlimited_range;
-        (if lo.is_finite() { lo } else { -r }, if hi.is_finite() { hi } else { r })
+        (
+            if lo.is_finite() { lo } else { -r },
+            if hi.is_finite() { hi } else { r },
+        )
     }
 
     fn converged(&self, e: &Vector6<f64>) -> bool {
@@ -142,7 +145,11 @@ impl<'a> NumericIk<'a> {
 
     /// One solution for `T_base_tip`, starting from `start` (or the middle of the limits), then
     /// from random configurations. `Ok(None)` when no start converged.
-    pub fn solve(&self, t_base_tip: &Isometry3<f64>, start: Option<&[f64]>) -> Result<Option<IkSolution>, RobotError> {
+    pub fn solve(
+        &self,
+        t_base_tip: &Isometry3<f64>,
+        start: Option<&[f64]>,
+    ) -> Result<Option<IkSolution>, RobotError> {
         if t_base_tip.to_homogeneous().iter().any(|v| !v.is_finite()) {
             return Err(RobotError::PoseNotFinite);
         }
@@ -186,7 +193,11 @@ impl<'a> NumericIk<'a> {
     }
 
     /// Distinct solutions (values more than 1e-6 rad apart) found from `starts` random starts.
-    pub fn solve_many(&self, t_base_tip: &Isometry3<f64>, starts: usize) -> Result<Vec<Vec<f64>>, RobotError> {
+    pub fn solve_many(
+        &self,
+        t_base_tip: &Isometry3<f64>,
+        starts: usize,
+    ) -> Result<Vec<Vec<f64>>, RobotError> {
         if t_base_tip.to_homogeneous().iter().any(|v| !v.is_finite()) {
             return Err(RobotError::PoseNotFinite);
         }
@@ -195,7 +206,11 @@ impl<'a> NumericIk<'a> {
         for _ in 0..starts {
             let mut q = self.random_q(&mut rng);
             let (ok, _, _) = self.descend(t_base_tip, &mut q);
-            if ok && !found.iter().any(|f| f.iter().zip(&q).all(|(a, b)| (a - b).abs() < 1e-6)) {
+            if ok
+                && !found
+                    .iter()
+                    .any(|f| f.iter().zip(&q).all(|(a, b)| (a - b).abs() < 1e-6))
+            {
                 found.push(q);
             }
         }

@@ -8,7 +8,8 @@
 //! T_06(θ) · T_dh6_tip` with `θᵢ = sᵢ·qᵢ + oᵢ`.
 //!
 //! Up to 8 solutions: 2 shoulder (q1) × 2 wrist (q5) × 2 elbow (q3). At the wrist singularity
-//! (sin q5 ≈ 0) q6 is not determined and is set so that the chain's q6 = 0 (only q4 + q6 matter).
+//! (sin q5 ≈ 0, joints 2, 3, 4 and 6 parallel) q6 is free: it is set to 0 (or the value
+//! given to [`UrIk::solve_into_q6`]) and q2, q3, q4 follow.
 
 use super::kinematics::Chain;
 use super::RobotError;
@@ -30,7 +31,14 @@ impl UrParams {
     /// UR's published nominal DH parameters ("DH Parameters for calculations of kinematics
     /// and dynamics", universal-robots.com) for a named model.
     pub fn family(name: &str) -> Result<UrParams, RobotError> {
-        let p = |d1, a2, a3, d4, d5, d6| UrParams { d1, a2, a3, d4, d5, d6 };
+        let p = |d1, a2, a3, d4, d5, d6| UrParams {
+            d1,
+            a2,
+            a3,
+            d4,
+            d5,
+            d6,
+        };
         Ok(match name.to_ascii_lowercase().as_str() {
             "ur3" => p(0.1519, -0.24365, -0.21325, 0.11235, 0.08535, 0.0819),
             "ur5" => p(0.089159, -0.425, -0.39225, 0.10915, 0.09465, 0.0823),
@@ -128,16 +136,32 @@ fn clamp_unit(x: f64) -> Option<f64> {
 fn frame(x: Vector3<f64>, z: Vector3<f64>, o: Vector3<f64>) -> Isometry3<f64> {
     let y = z.cross(&x);
     let r = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[x, y, z]));
-    Isometry3::from_parts(Translation3::from(o), UnitQuaternion::from_rotation_matrix(&r))
+    Isometry3::from_parts(
+        Translation3::from(o),
+        UnitQuaternion::from_rotation_matrix(&r),
+    )
 }
 
 /// Closest point on line (p, u) to line (q, v), and the distance between the lines.
-fn closest_on_first(p: Vector3<f64>, u: Vector3<f64>, q: Vector3<f64>, v: Vector3<f64>) -> (Vector3<f64>, f64) {
+fn closest_on_first(
+    p: Vector3<f64>,
+    u: Vector3<f64>,
+    q: Vector3<f64>,
+    v: Vector3<f64>,
+) -> (Vector3<f64>, f64) {
     let w = p - q;
     let (a, b, c, d, e) = (u.dot(&u), u.dot(&v), v.dot(&v), u.dot(&w), v.dot(&w));
     let den = a * c - b * b;
-    let s = if den.abs() < 1e-15 { 0.0 } else { (b * e - c * d) / den };
-    let t = if den.abs() < 1e-15 { e / c } else { (a * e - b * d) / den };
+    let s = if den.abs() < 1e-15 {
+        0.0
+    } else {
+        (b * e - c * d) / den
+    };
+    let t = if den.abs() < 1e-15 {
+        e / c
+    } else {
+        (a * e - b * d) / den
+    };
     let pc = p + u * s;
     let qc = q + v * t;
     (pc, (pc - qc).norm())
@@ -206,7 +230,8 @@ impl UrIk {
         let mut t = chain.fixed[0];
         for k in 0..6 {
             origins[k] = t.translation.vector;
-            axes[k] = (t.rotation * chain.motions[k].axis.into_inner()) * chain.motions[k].multiplier;
+            axes[k] =
+                (t.rotation * chain.motions[k].axis.into_inner()) * chain.motions[k].multiplier;
             t *= chain.fixed[k + 1];
         }
         let tip0 = t;
@@ -216,7 +241,10 @@ impl UrIk {
         let z1 = axes[1];
         for k in [2, 3] {
             if z1.cross(&axes[k]).norm() > TOL {
-                return not_ur(format!("axes of joints 2, 3 and 4 are not parallel (joint {})", k + 1));
+                return not_ur(format!(
+                    "axes of joints 2, 3 and 4 are not parallel (joint {})",
+                    k + 1
+                ));
             }
         }
         if z0.dot(&z1).abs() > TOL {
@@ -229,7 +257,9 @@ impl UrIk {
         }
         let (o1, dist) = closest_on_first(origins[1], z1, origins[0], z0);
         if dist > TOL {
-            return not_ur(format!("axes of joints 1 and 2 do not intersect (distance {dist:.3e} m)"));
+            return not_ur(format!(
+                "axes of joints 1 and 2 do not intersect (distance {dist:.3e} m)"
+            ));
         }
         let x1 = z0.cross(&z1).normalize();
         let (d1, o0) = match named {
@@ -257,13 +287,17 @@ impl UrIk {
         let o3 = o2 + v3;
         let (o4, dist) = closest_on_first(origins[3], z1, origins[4], z4);
         if dist > TOL {
-            return not_ur(format!("axes of joints 4 and 5 do not intersect (distance {dist:.3e} m)"));
+            return not_ur(format!(
+                "axes of joints 4 and 5 do not intersect (distance {dist:.3e} m)"
+            ));
         }
         let d4 = (o4 - o3).dot(&z1);
         let x4 = z1.cross(&z4).normalize();
         let (o5, dist) = closest_on_first(origins[4], z4, origins[5], z5);
         if dist > TOL {
-            return not_ur(format!("axes of joints 5 and 6 do not intersect (distance {dist:.3e} m)"));
+            return not_ur(format!(
+                "axes of joints 5 and 6 do not intersect (distance {dist:.3e} m)"
+            ));
         }
         let d5 = (o5 - o4).dot(&z4);
         let x5 = z5.cross(&z4).normalize();
@@ -273,9 +307,21 @@ impl UrIk {
         };
         let o6 = o5 + z5 * d6;
         let x6 = x5;
-        let params = UrParams { d1, a2, a3, d4, d5, d6 };
+        let params = UrParams {
+            d1,
+            a2,
+            a3,
+            d4,
+            d5,
+            d6,
+        };
         if let Some(p) = named {
-            for (what, got, want) in [("a2", a2, p.a2), ("a3", a3, p.a3), ("d4", d4, p.d4), ("d5", d5, p.d5)] {
+            for (what, got, want) in [
+                ("a2", a2, p.a2),
+                ("a3", a3, p.a3),
+                ("d4", d4, p.d4),
+                ("d5", d5, p.d5),
+            ] {
                 if (got - want).abs() > 1e-6 {
                     return not_ur(format!(
                         "the chain's {what} = {got:.6} m differs from {} ({want:.6} m)",
@@ -304,7 +350,8 @@ impl UrIk {
         // Verify: the DH model must reproduce the chain's FK.
         let mut worst: f64 = 0.0;
         for k in 0..16 {
-            let q: [f64; 6] = std::array::from_fn(|i| ((k * 7 + i * 13) as f64 * 0.731).sin() * 3.0);
+            let q: [f64; 6] =
+                std::array::from_fn(|i| ((k * 7 + i * 13) as f64 * 0.731).sin() * 3.0);
             let a = chain.fk(&q);
             let b = ik.fk(&q);
             worst = worst
@@ -330,6 +377,17 @@ impl UrIk {
     /// returns how many. No allocation. Limits are not applied (see
     /// [`UrIk::solve_within_limits`]).
     pub fn solve_into(&self, t_base_tip: &Isometry3<f64>, out: &mut [[f64; 6]; 8]) -> usize {
+        self.solve_into_q6(t_base_tip, 0.0, out)
+    }
+
+    /// [`UrIk::solve_into`] with the value that q6 takes at the wrist singularity (where
+    /// joints 2, 3, 4 and 6 are parallel and q6 is free: q2, q3, q4 follow from it).
+    pub fn solve_into_q6(
+        &self,
+        t_base_tip: &Isometry3<f64>,
+        q6_singular: f64,
+        out: &mut [[f64; 6]; 8],
+    ) -> usize {
         let t06 = self.t_dh0_base * t_base_tip * self.t_tip_dh6;
         let UrParams { a2, a3, d4, d6, .. } = self.params;
         let r = t06.rotation.to_rotation_matrix();
@@ -341,13 +399,17 @@ impl UrIk {
         if rho < 1e-12 {
             return 0;
         }
-        let Some(ratio) = clamp_unit(d4 / rho) else { return 0 };
+        let Some(ratio) = clamp_unit(d4 / rho) else {
+            return 0;
+        };
         let phi = p5.y.atan2(p5.x);
         let asn = ratio.asin();
         let mut n = 0;
         for th1 in [phi + asn, phi + PI - asn] {
             let (s1, c1) = th1.sin_cos();
-            let Some(c5) = clamp_unit((p.x * s1 - p.y * c1 - d4) / d6) else { continue };
+            let Some(c5) = clamp_unit((p.x * s1 - p.y * c1 - d4) / d6) else {
+                continue;
+            };
             let a5 = c5.acos();
             // z1 of frame 1 in frame 0
             let z1 = Vector3::new(s1, -c1, 0.0);
@@ -355,7 +417,7 @@ impl UrIk {
             for th5 in [a5, -a5] {
                 let s5 = th5.sin();
                 let th6 = if s5.abs() < WRIST_SINGULAR {
-                    self.offset[5] // chain q6 = 0
+                    self.sign[5] * q6_singular + self.offset[5]
                 } else {
                     (-y6z1 / s5).atan2(x6z1 / s5)
                 };
@@ -364,7 +426,8 @@ impl UrIk {
                 let t46 = self.params.link_transform(5, th5) * self.params.link_transform(6, th6);
                 let t14 = t01.inverse() * t06 * t46.inverse();
                 let (x, y) = (t14.translation.vector.x, t14.translation.vector.y);
-                let Some(c3) = clamp_unit((x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3)) else {
+                let Some(c3) = clamp_unit((x * x + y * y - a2 * a2 - a3 * a3) / (2.0 * a2 * a3))
+                else {
                     continue;
                 };
                 let r14 = t14.rotation * Vector3::x();
@@ -396,7 +459,11 @@ impl UrIk {
     /// Solutions within the joint limits: each solution's values are shifted by multiples of
     /// 2π into the limits (see [`Turns`]); solutions that cannot be are dropped, and
     /// duplicates (within 1e-9 rad) removed.
-    pub fn solve_within_limits(&self, t_base_tip: &Isometry3<f64>, turns: Turns) -> Result<Vec<[f64; 6]>, RobotError> {
+    pub fn solve_within_limits(
+        &self,
+        t_base_tip: &Isometry3<f64>,
+        turns: Turns,
+    ) -> Result<Vec<[f64; 6]>, RobotError> {
         let m = t_base_tip.to_homogeneous();
         if m.iter().any(|v| !v.is_finite()) {
             return Err(RobotError::PoseNotFinite);
@@ -423,7 +490,10 @@ impl UrIk {
             let mut idx = [0usize; 6];
             loop {
                 let s: [f64; 6] = std::array::from_fn(|i| cands[i][idx[i]]);
-                if !result.iter().any(|r| r.iter().zip(&s).all(|(a, b)| (a - b).abs() < 1e-9)) {
+                if !result
+                    .iter()
+                    .any(|r| r.iter().zip(&s).all(|(a, b)| (a - b).abs() < 1e-9))
+                {
                     result.push(s);
                 }
                 let mut i = 0;

@@ -21,11 +21,21 @@ pub struct UrdfOptions {
 
 impl Default for UrdfOptions {
     fn default() -> Self {
-        UrdfOptions { package_root: None, check_meshes: true }
+        UrdfOptions {
+            package_root: None,
+            check_meshes: true,
+        }
     }
 }
 
-const JOINT_TYPES: [&str; 6] = ["fixed", "revolute", "continuous", "prismatic", "floating", "planar"];
+const JOINT_TYPES: [&str; 6] = [
+    "fixed",
+    "revolute",
+    "continuous",
+    "prismatic",
+    "floating",
+    "planar",
+];
 
 /// Line numbers of the `<link>` and `<joint>` elements, by name, from a first XML pass.
 struct Lines {
@@ -46,7 +56,11 @@ impl Robot {
 
     /// Read a URDF from a string; `path` names the source in errors and its folder is where
     /// relative mesh paths are resolved.
-    pub fn from_urdf_str(text: &str, path: &Path, options: &UrdfOptions) -> Result<Robot, RobotError> {
+    pub fn from_urdf_str(
+        text: &str,
+        path: &Path,
+        options: &UrdfOptions,
+    ) -> Result<Robot, RobotError> {
         let file = path.display().to_string();
         let lines = prepass(text, &file)?;
         let parsed = urdf_rs::read_from_string(text).map_err(|e| RobotError::Urdf {
@@ -73,7 +87,10 @@ fn prepass(text: &str, file: &str) -> Result<Lines, RobotError> {
             message: "the root element must be <robot>".into(),
         });
     }
-    let mut lines = Lines { links: HashMap::new(), joints: HashMap::new() };
+    let mut lines = Lines {
+        links: HashMap::new(),
+        joints: HashMap::new(),
+    };
     for node in root.children().filter(|n| n.is_element()) {
         let line = doc.text_pos_at(node.range().start).row;
         let loc = format!("{file}:{line}");
@@ -125,7 +142,11 @@ fn prepass(text: &str, file: &str) -> Result<Lines, RobotError> {
                 };
                 let element = format!("joint '{name}'");
                 if lines.joints.insert(name.to_string(), line).is_some() {
-                    return Err(RobotError::Urdf { location: loc, element, message: "defined twice".into() });
+                    return Err(RobotError::Urdf {
+                        location: loc,
+                        element,
+                        message: "defined twice".into(),
+                    });
                 }
                 let kind = node.attribute("type").unwrap_or("");
                 if !JOINT_TYPES.contains(&kind) {
@@ -138,7 +159,10 @@ fn prepass(text: &str, file: &str) -> Result<Lines, RobotError> {
                     });
                 }
                 for tag in ["parent", "child"] {
-                    let link = node.children().find(|n| n.has_tag_name(tag)).and_then(|n| n.attribute("link"));
+                    let link = node
+                        .children()
+                        .find(|n| n.has_tag_name(tag))
+                        .and_then(|n| n.attribute("link"));
                     if link.is_none() {
                         return Err(RobotError::Urdf {
                             location: loc,
@@ -153,7 +177,9 @@ fn prepass(text: &str, file: &str) -> Result<Lines, RobotError> {
                     return Err(RobotError::Urdf {
                         location: loc,
                         element,
-                        message: format!("a {kind} joint needs a <limit lower upper effort velocity/>"),
+                        message: format!(
+                            "a {kind} joint needs a <limit lower upper effort velocity/>"
+                        ),
                     });
                 }
             }
@@ -192,7 +218,9 @@ pub fn resolve_mesh_path(
 ) -> Result<PathBuf, String> {
     if let Some(rest) = filename.strip_prefix("package://") {
         let Some(root) = &options.package_root else {
-            return Err(format!("mesh '{filename}' uses package:// but no package root is set"));
+            return Err(format!(
+                "mesh '{filename}' uses package:// but no package root is set"
+            ));
         };
         let (package, inner) = rest.split_once('/').unwrap_or((rest, ""));
         let first = root.join(package).join(inner);
@@ -220,7 +248,10 @@ pub fn resolve_mesh_path(
         }
     };
     if options.check_meshes && !path.is_file() {
-        return Err(format!("mesh file '{filename}' not found (looked at {})", path.display()));
+        return Err(format!(
+            "mesh file '{filename}' not found (looked at {})",
+            path.display()
+        ));
     }
     Ok(path)
 }
@@ -250,18 +281,23 @@ fn geometry(
             radius: positive("cylinder radius", *radius)?,
             length: positive("cylinder length", *length)?,
         },
-        urdf_rs::Geometry::Sphere { radius } => {
-            GeometrySpec::Sphere { radius: positive("sphere radius", *radius)? }
-        }
+        urdf_rs::Geometry::Sphere { radius } => GeometrySpec::Sphere {
+            radius: positive("sphere radius", *radius)?,
+        },
         urdf_rs::Geometry::Capsule { .. } => {
             return Err("capsule is not a URDF 1.0 shape (use a cylinder and two spheres)".into())
         }
         urdf_rs::Geometry::Mesh { filename, scale } => {
             let scale = scale.map(|s| s.0).unwrap_or([1.0; 3]);
             if !finite3(&scale) || scale.iter().any(|&s| s == 0.0) {
-                return Err(format!("mesh scale must be finite and non-zero, got {scale:?}"));
+                return Err(format!(
+                    "mesh scale must be finite and non-zero, got {scale:?}"
+                ));
             }
-            GeometrySpec::Mesh { path: resolve_mesh_path(filename, base_dir, options)?, scale }
+            GeometrySpec::Mesh {
+                path: resolve_mesh_path(filename, base_dir, options)?,
+                scale,
+            }
         }
     };
     Ok(Geometry { origin, spec })
@@ -297,29 +333,38 @@ fn build(
         link_ids.insert(l.name.as_str(), id);
         let mut collisions = Vec::new();
         for (k, c) in l.collision.iter().enumerate() {
-            collisions.push(geometry(&c.geometry, &c.origin, base_dir, options).map_err(|message| {
-                RobotError::Urdf {
+            collisions.push(geometry(&c.geometry, &c.origin, base_dir, options).map_err(
+                |message| RobotError::Urdf {
                     location: link_loc(&l.name),
                     element: format!("link '{}' collision {}", l.name, k + 1),
                     message,
-                }
-            })?);
+                },
+            )?);
         }
         let mut visuals = Vec::new();
         for (k, v) in l.visual.iter().enumerate() {
-            visuals.push(geometry(&v.geometry, &v.origin, base_dir, options).map_err(|message| {
-                RobotError::Urdf {
+            visuals.push(geometry(&v.geometry, &v.origin, base_dir, options).map_err(
+                |message| RobotError::Urdf {
                     location: link_loc(&l.name),
                     element: format!("link '{}' visual {}", l.name, k + 1),
                     message,
-                }
-            })?);
+                },
+            )?);
         }
-        links.push(Link { name: l.name.clone(), collisions, visuals, parent_joint: None });
+        links.push(Link {
+            name: l.name.clone(),
+            collisions,
+            visuals,
+            parent_joint: None,
+        });
     }
 
-    let joint_ids: HashMap<&str, JointId> =
-        parsed.joints.iter().enumerate().map(|(i, j)| (j.name.as_str(), i)).collect();
+    let joint_ids: HashMap<&str, JointId> = parsed
+        .joints
+        .iter()
+        .enumerate()
+        .map(|(i, j)| (j.name.as_str(), i))
+        .collect();
     let mut joints = Vec::with_capacity(parsed.joints.len());
     for (id, j) in parsed.joints.iter().enumerate() {
         let err = |message: String| RobotError::Urdf {
@@ -335,7 +380,9 @@ fn build(
             urdf_rs::JointType::Floating => JointKind::Floating,
             urdf_rs::JointType::Planar => JointKind::Planar,
             urdf_rs::JointType::Spherical => {
-                return Err(err("unknown joint type 'spherical' (not a URDF joint type)".into()))
+                return Err(err(
+                    "unknown joint type 'spherical' (not a URDF joint type)".into(),
+                ))
             }
         };
         let parent = *link_ids
@@ -350,7 +397,10 @@ fn build(
         let origin = pose_to_iso(&j.origin).ok_or_else(|| err(origin_error(&j.origin)))?;
         let a = j.axis.xyz;
         if !finite3(&a) {
-            return Err(err(format!("axis is not finite ({} {} {})", a[0], a[1], a[2])));
+            return Err(err(format!(
+                "axis is not finite ({} {} {})",
+                a[0], a[1], a[2]
+            )));
         }
         let av = Vector3::new(a[0], a[1], a[2]);
         let axis = if kind.is_movable() || kind == JointKind::Planar {
@@ -364,21 +414,38 @@ fn build(
         let limits = match kind {
             JointKind::Revolute | JointKind::Prismatic | JointKind::Continuous => {
                 let l = &j.limit;
-                for (what, v) in [("lower", l.lower), ("upper", l.upper), ("velocity", l.velocity), ("effort", l.effort)] {
+                for (what, v) in [
+                    ("lower", l.lower),
+                    ("upper", l.upper),
+                    ("velocity", l.velocity),
+                    ("effort", l.effort),
+                ] {
                     if !v.is_finite() {
                         return Err(err(format!("limit {what} is not finite ({v})")));
                     }
                 }
                 if kind != JointKind::Continuous && l.lower > l.upper {
-                    return Err(err(format!("limit lower ({}) is above upper ({})", l.lower, l.upper)));
+                    return Err(err(format!(
+                        "limit lower ({}) is above upper ({})",
+                        l.lower, l.upper
+                    )));
                 }
                 if l.velocity < 0.0 || l.effort < 0.0 {
                     return Err(err("limit velocity and effort must not be negative".into()));
                 }
-                if kind == JointKind::Continuous && l.lower == 0.0 && l.upper == 0.0 && l.velocity == 0.0 {
+                if kind == JointKind::Continuous
+                    && l.lower == 0.0
+                    && l.upper == 0.0
+                    && l.velocity == 0.0
+                {
                     None
                 } else {
-                    Some(JointLimits { lower: l.lower, upper: l.upper, velocity: l.velocity, effort: l.effort })
+                    Some(JointLimits {
+                        lower: l.lower,
+                        upper: l.upper,
+                        velocity: l.velocity,
+                        effort: l.effort,
+                    })
                 }
             }
             _ => None,
@@ -397,7 +464,11 @@ fn build(
                 if master == id {
                     return Err(err("mimics itself".into()));
                 }
-                Some(Mimic { joint: master, multiplier, offset })
+                Some(Mimic {
+                    joint: master,
+                    multiplier,
+                    offset,
+                })
             }
         };
         if links[child].parent_joint.is_some() {
@@ -408,7 +479,16 @@ fn build(
             )));
         }
         links[child].parent_joint = Some(id);
-        joints.push(Joint { name: j.name.clone(), kind, parent, child, origin, axis, limits, mimic });
+        joints.push(Joint {
+            name: j.name.clone(),
+            kind,
+            parent,
+            child,
+            origin,
+            axis,
+            limits,
+            mimic,
+        });
     }
 
     // Mimic masters must be movable joints that are not mimics themselves.
@@ -435,12 +515,15 @@ fn build(
         }
     }
 
-    let roots: Vec<LinkId> = (0..links.len()).filter(|&l| links[l].parent_joint.is_none()).collect();
+    let roots: Vec<LinkId> = (0..links.len())
+        .filter(|&l| links[l].parent_joint.is_none())
+        .collect();
     if roots.is_empty() {
         return Err(RobotError::Urdf {
             location: file.to_string(),
             element: "robot".into(),
-            message: "the joints form a cycle: every link has a parent, so there is no root link".into(),
+            message: "the joints form a cycle: every link has a parent, so there is no root link"
+                .into(),
         });
     }
     if roots.len() > 1 {
@@ -448,7 +531,10 @@ fn build(
         return Err(RobotError::Urdf {
             location: link_loc(names[1]),
             element: "robot".into(),
-            message: format!("several root links (links without a parent joint): {}", names.join(", ")),
+            message: format!(
+                "several root links (links without a parent joint): {}",
+                names.join(", ")
+            ),
         });
     }
     let root = roots[0];
@@ -471,8 +557,10 @@ fn build(
         for &l in &topo_order {
             seen[l] = true;
         }
-        let cyc: Vec<&str> =
-            (0..links.len()).filter(|&l| !seen[l]).map(|l| links[l].name.as_str()).collect();
+        let cyc: Vec<&str> = (0..links.len())
+            .filter(|&l| !seen[l])
+            .map(|l| links[l].name.as_str())
+            .collect();
         return Err(RobotError::Urdf {
             location: link_loc(cyc[0]),
             element: format!("link '{}'", cyc[0]),
