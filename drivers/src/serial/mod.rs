@@ -1,0 +1,3 @@
+//! Serial process peripherals (RS-485/RS-232): Modbus RTU.
+
+pub mod modbus;
