@@ -1,8 +1,210 @@
-//! `cell ...` command: owned by its feature; replaced when that feature lands.
+//! `cell pose localize --model MESH_OR_CLOUD --scene CLOUD [--init POSE.json] [--layers ...]`:
+//! the pose T_scene_model of a model (mesh or cloud, frame `part`) in a scene cloud.
+//!
+//! Output: `{ "pose": POSE, "frame": "T_scene_model", "status", "fitness", "rmse", "coverage",
+//! "layers": [...] }`. A part that is not found (or is ambiguous) still prints its document, then
+//! exits non-zero with the reason.
+
+use crate::pose::filter::CropBox;
+use crate::pose::icp::Layer;
+use crate::pose::io;
+use crate::pose::localize::{localize, prepare_scene, Part, PartConfig, SceneConfig};
+use crate::pose::normals::estimate_normals;
+use crate::pose::verify::Verdict;
+use anyhow::{bail, Context};
+use cell_types::Pose;
+use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
-pub struct LocalizeArgs {}
+pub struct LocalizeArgs {
+    /// Model: a mesh (.stl, .obj, .ply with faces) or a cloud (.ply, .pcd) in the part frame.
+    #[arg(long)]
+    pub model: PathBuf,
+    /// Scale applied to a mesh model (e.g. 0.001 for millimetres).
+    #[arg(long, default_value_t = 1.0)]
+    pub model_scale: f64,
+    /// Scene cloud (.ply or .pcd), in the camera frame unless --camera-pose says otherwise.
+    #[arg(long)]
+    pub scene: PathBuf,
+    /// Initial pose T_scene_model (pose file); global registration without it.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// ICP layers: JSON list (inline or a file), e.g.
+    /// '[{"max_distance":0.05},{"max_distance":0.01,"method":"point_to_plane"}]'.
+    #[arg(long)]
+    pub layers: Option<String>,
+    /// Voxel size of the scene for ICP (m).
+    #[arg(long, default_value_t = 0.002)]
+    pub voxel: f64,
+    /// Model sample spacing (m).
+    #[arg(long, default_value_t = 0.002)]
+    pub spacing: f64,
+    /// Axis-aligned crop box in the scene frame: xmin,ymin,zmin,xmax,ymax,zmax (m).
+    #[arg(long, value_delimiter = ',', num_args = 6)]
+    pub crop: Option<Vec<f64>>,
+    /// Sensor pose T_scene_camera (pose file); identity (scene in the camera frame) without it.
+    #[arg(long)]
+    pub camera_pose: Option<PathBuf>,
+    /// Per-part thresholds and settings (JSON object of PartConfig fields: thresholds, global...).
+    #[arg(long)]
+    pub part_config: Option<PathBuf>,
+}
 
-pub fn run(_args: &LocalizeArgs, _json: bool) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not implemented yet")
+fn read_pose(path: &Path) -> anyhow::Result<Pose> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let pose: Pose = if path.extension().is_some_and(|e| e == "toml") {
+        toml::from_str(&text).with_context(|| format!("{}: not a pose", path.display()))?
+    } else {
+        serde_json::from_str(&text).with_context(|| format!("{}: not a pose", path.display()))?
+    };
+    Ok(pose)
+}
+
+fn parse_layers(arg: &str) -> anyhow::Result<Vec<Layer>> {
+    let (text, name) = if arg.trim_start().starts_with('[') {
+        (arg.to_string(), "--layers".to_string())
+    } else {
+        (
+            std::fs::read_to_string(arg)
+                .with_context(|| format!("{arg}: cannot read layers file"))?,
+            arg.to_string(),
+        )
+    };
+    let layers: Vec<Layer> =
+        serde_json::from_str(&text).with_context(|| format!("{name}: not a list of ICP layers"))?;
+    if layers.is_empty() {
+        bail!("{name}: the layer list is empty");
+    }
+    for (i, l) in layers.iter().enumerate() {
+        if !(l.max_distance > 0.0 && l.max_distance.is_finite()) {
+            bail!(
+                "{name}: layer {i}: max_distance must be positive, got {}",
+                l.max_distance
+            );
+        }
+    }
+    Ok(layers)
+}
+
+/// Load the model as a Part: a mesh is sampled, a cloud is used as is (normals estimated,
+/// oriented away from its centroid, when the file has none).
+fn load_part(args: &LocalizeArgs, config: PartConfig) -> anyhow::Result<Part> {
+    let ext = args
+        .model
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let is_mesh = match ext.as_str() {
+        "stl" | "obj" | "dae" => true,
+        "ply" => !io::ply::read(&args.model)?.faces.is_empty(),
+        _ => false,
+    };
+    if is_mesh {
+        let mesh = io::read_mesh(&args.model, args.model_scale)?;
+        return Ok(Part::from_mesh("model", &mesh, Vec::new(), config)?);
+    }
+    let mut cloud = crate::pose::filter::remove_invalid(&io::read_cloud(&args.model)?);
+    if cloud.len() < 10 {
+        bail!(
+            "{}: model cloud has only {} valid points",
+            args.model.display(),
+            cloud.len()
+        );
+    }
+    if cloud.normals.is_none() {
+        let n = cloud.len() as f64;
+        let c = cloud.points.iter().fold([0.0; 3], |a, p| {
+            [
+                a[0] + p[0] as f64 / n,
+                a[1] + p[1] as f64 / n,
+                a[2] + p[2] as f64 / n,
+            ]
+        });
+        estimate_normals(&mut cloud, 12, c);
+        for nrm in cloud.normals.as_mut().unwrap() {
+            *nrm = nrm.map(|v| -v); // toward the centroid → flip to point outward
+        }
+    }
+    Ok(Part::from_cloud("model", &cloud, Vec::new(), config)?)
+}
+
+pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
+    let mut config: PartConfig = match &args.part_config {
+        Some(p) => {
+            let text = std::fs::read_to_string(p)
+                .with_context(|| format!("{}: cannot read", p.display()))?;
+            serde_json::from_str(&text)
+                .with_context(|| format!("{}: not a part configuration", p.display()))?
+        }
+        None => PartConfig::default(),
+    };
+    if let Some(l) = &args.layers {
+        config.layers = parse_layers(l)?;
+    }
+    if !(args.spacing > 0.0) || !(args.voxel >= 0.0) {
+        bail!("--spacing must be positive and --voxel non-negative");
+    }
+    config.spacing = args.spacing;
+    let part = load_part(args, config)?;
+    let scene_cloud = io::read_cloud(&args.scene)?;
+    let mut scfg = SceneConfig {
+        voxel: args.voxel,
+        ..SceneConfig::default()
+    };
+    if let Some(c) = &args.crop {
+        scfg.crop = Some(CropBox::aligned([c[0], c[1], c[2]], [c[3], c[4], c[5]]));
+    }
+    if let Some(p) = &args.camera_pose {
+        scfg.view.t_scene_camera = read_pose(p)?.0;
+    }
+    let scene =
+        prepare_scene(&scene_cloud, &scfg).with_context(|| format!("{}", args.scene.display()))?;
+    let init = match &args.init {
+        Some(p) => Some(read_pose(p)?.0),
+        None => None,
+    };
+    let loc = localize(&part, &scene, init.as_ref())?;
+    let pose = Pose(loc.t_scene_model);
+    let (status, reason) = match &loc.verdict {
+        Verdict::Found => ("found", None),
+        Verdict::NotFound { reason } => ("not_found", Some(reason.clone())),
+        Verdict::Ambiguous { reason } => ("ambiguous", Some(reason.clone())),
+    };
+    let doc = serde_json::json!({
+        "pose": pose,
+        "frame": "T_scene_model",
+        "status": status,
+        "reason": reason,
+        "fitness": loc.score.fitness,
+        "rmse": loc.score.rmse,
+        "coverage": loc.score.coverage,
+        "hypotheses": loc.hypotheses,
+        "layers": loc.layers,
+    });
+    crate::cli::emit(json, &doc, || {
+        let mut s = format!(
+            "{status}: T_scene_model {pose}\nfitness {:.3}, inlier RMSE {:.3} mm, coverage {:.3}\n",
+            loc.score.fitness,
+            loc.score.rmse * 1e3,
+            loc.score.coverage
+        );
+        for (i, l) in loc.layers.iter().enumerate() {
+            s += &format!(
+                "layer {i}: max {:.1} mm, {:?}, {} iterations{}, fitness {:.3}, RMSE {:.3} mm\n",
+                l.max_distance * 1e3,
+                l.method,
+                l.iterations,
+                if l.converged { " (converged)" } else { "" },
+                l.fitness,
+                l.rmse * 1e3
+            );
+        }
+        s.trim_end().to_string()
+    });
+    match reason {
+        None => Ok(()),
+        Some(r) => bail!("{}: part {status}: {r}", args.scene.display()),
+    }
 }

@@ -1,0 +1,601 @@
+//! Layered ICP: the sampled model (source) is registered to the scene (target), each layer
+//! starting from the previous layer's pose, with a shrinking maximum correspondence distance.
+//!
+//! Methods: point-to-point (closed-form weighted Kabsch/SVD), point-to-plane (Gauss-Newton on
+//! the 6×6 normal equations, target normals), generalized ICP (plane-to-plane, covariances from
+//! the normals, Segal et al. 2009). Robust kernels (Huber, Tukey, Cauchy) reweight the residuals
+//! (IRLS). Correspondences are nearest neighbours in a KD-tree, found in parallel. Only model
+//! points visible from the sensor at the current pose take part (see [`super::visibility`]).
+
+use super::kdtree::KdTree3;
+use super::visibility::{visible_points, View};
+use cell_types::PointCloud;
+use nalgebra::{
+    Isometry3, Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6,
+};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// ICP error model.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    PointToPoint,
+    #[default]
+    PointToPlane,
+    Generalized,
+}
+
+/// Robust kernel on the residual; the parameter is a scale in metres.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Kernel {
+    #[default]
+    None,
+    Huber(f64),
+    Tukey(f64),
+    Cauchy(f64),
+}
+
+impl Kernel {
+    /// IRLS weight of a residual of magnitude `r` (m).
+    pub fn weight(&self, r: f64) -> f64 {
+        let r = r.abs();
+        match *self {
+            Kernel::None => 1.0,
+            Kernel::Huber(k) => {
+                if r <= k {
+                    1.0
+                } else {
+                    k / r
+                }
+            }
+            Kernel::Tukey(k) => {
+                if r < k {
+                    let u = 1.0 - (r / k).powi(2);
+                    u * u
+                } else {
+                    0.0
+                }
+            }
+            Kernel::Cauchy(k) => 1.0 / (1.0 + (r / k).powi(2)),
+        }
+    }
+}
+
+fn default_iterations() -> usize {
+    30
+}
+
+fn default_normal_angle() -> f64 {
+    20f64.to_radians()
+}
+
+/// One ICP layer.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Layer {
+    /// Maximum correspondence distance (m).
+    pub max_distance: f64,
+    #[serde(default = "default_iterations")]
+    pub max_iterations: usize,
+    #[serde(default)]
+    pub method: Method,
+    #[serde(default)]
+    pub kernel: Kernel,
+    /// Correspondences whose model and scene normals differ by more than this (rad) are
+    /// dropped (when the scene has normals): it keeps points near an edge from pairing with the
+    /// neighbouring face.
+    #[serde(default = "default_normal_angle")]
+    pub max_normal_angle: f64,
+}
+
+impl Layer {
+    pub fn new(max_distance: f64, max_iterations: usize, method: Method) -> Self {
+        Layer {
+            max_distance,
+            max_iterations,
+            method,
+            kernel: Kernel::None,
+            max_normal_angle: default_normal_angle(),
+        }
+    }
+}
+
+/// The layers used when a part names none: 50 mm → 10 mm → 3 mm (DESIGN §4), point-to-plane,
+/// the last with a Huber kernel.
+pub fn default_layers() -> Vec<Layer> {
+    vec![
+        Layer::new(0.05, 30, Method::PointToPlane),
+        Layer::new(0.01, 30, Method::PointToPlane),
+        Layer {
+            kernel: Kernel::Huber(0.001),
+            ..Layer::new(0.003, 30, Method::PointToPlane)
+        },
+    ]
+}
+
+/// Convergence: a layer stops when an update moves less than both `translation` (m) and
+/// `rotation` (rad), or the RMSE changes by less than `relative_rmse` (relative).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Convergence {
+    pub translation: f64,
+    pub rotation: f64,
+    pub relative_rmse: f64,
+}
+
+impl Default for Convergence {
+    fn default() -> Self {
+        Convergence {
+            translation: 1e-7,
+            rotation: 1e-7,
+            relative_rmse: 1e-7,
+        }
+    }
+}
+
+/// The model: points and unit normals in the `part` frame, and its mean sample spacing.
+#[derive(Clone, Debug)]
+pub struct Model {
+    pub points: Vec<[f32; 3]>,
+    pub normals: Vec<[f32; 3]>,
+    /// Mean nearest-neighbour distance between samples (m).
+    pub spacing: f64,
+}
+
+/// Why registration could not run.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum IcpError {
+    #[error("{0} cloud has no normals (needed for this method)")]
+    MissingNormals(&'static str),
+    #[error("{0} cloud is empty")]
+    Empty(&'static str),
+    #[error(
+        "layer {layer}: only {found} correspondences within {max_distance} m (at least 6 needed)"
+    )]
+    TooFewCorrespondences {
+        layer: usize,
+        found: usize,
+        max_distance: f64,
+    },
+    #[error("layer {layer}: max_distance must be positive and finite, got {value}")]
+    BadLayer { layer: usize, value: f64 },
+}
+
+impl Model {
+    /// From a cloud with normals (e.g. [`super::sample::sample_surface`]); invalid points dropped.
+    pub fn from_cloud(cloud: &PointCloud) -> Result<Self, IcpError> {
+        let normals = cloud
+            .normals
+            .as_ref()
+            .ok_or(IcpError::MissingNormals("model"))?;
+        let mut points = Vec::new();
+        let mut nrm = Vec::new();
+        for (p, n) in cloud.points.iter().zip(normals) {
+            if p.iter().chain(n.iter()).all(|v| v.is_finite()) {
+                points.push(*p);
+                nrm.push(*n);
+            }
+        }
+        if points.is_empty() {
+            return Err(IcpError::Empty("model"));
+        }
+        let tree = KdTree3::new(&points);
+        let step = (points.len() / 2000).max(1);
+        let probe: Vec<f64> = points
+            .iter()
+            .step_by(step)
+            .map(|p| {
+                tree.knn(p, 2)
+                    .get(1)
+                    .map(|r| (r.1 as f64).sqrt())
+                    .unwrap_or(0.0)
+            })
+            .collect();
+        let spacing = (probe.iter().sum::<f64>() / probe.len() as f64).max(1e-6);
+        Ok(Model {
+            points,
+            normals: nrm,
+            spacing,
+        })
+    }
+
+    /// Indices visible from `view` with the model at `t_scene_model`; all points without a view.
+    pub fn visible(&self, t_scene_model: &Isometry3<f64>, view: Option<&View>) -> Vec<usize> {
+        match view {
+            Some(v) => visible_points(&self.points, &self.normals, self.spacing, t_scene_model, v),
+            None => (0..self.points.len()).collect(),
+        }
+    }
+}
+
+/// The scene: points, normals (for point-to-plane and GICP) and a KD-tree over the points.
+pub struct Target {
+    pub points: Vec<[f32; 3]>,
+    pub normals: Option<Vec<[f32; 3]>>,
+    pub tree: KdTree3,
+}
+
+impl Target {
+    /// From a cloud (invalid points dropped).
+    pub fn from_cloud(cloud: &PointCloud) -> Result<Self, IcpError> {
+        let keep: Vec<usize> = (0..cloud.len())
+            .filter(|&i| cloud.points[i].iter().all(|v| v.is_finite()))
+            .collect();
+        if keep.is_empty() {
+            return Err(IcpError::Empty("scene"));
+        }
+        let points: Vec<[f32; 3]> = keep.iter().map(|&i| cloud.points[i]).collect();
+        let normals = cloud
+            .normals
+            .as_ref()
+            .map(|n| keep.iter().map(|&i| n[i]).collect());
+        let tree = KdTree3::new(&points);
+        Ok(Target {
+            points,
+            normals,
+            tree,
+        })
+    }
+}
+
+/// Result of one layer.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LayerReport {
+    pub max_distance: f64,
+    pub method: Method,
+    pub iterations: usize,
+    pub converged: bool,
+    /// Fraction of the visible model points with a correspondence within `max_distance`.
+    pub fitness: f64,
+    /// RMS distance of those correspondences (m).
+    pub rmse: f64,
+    pub correspondences: usize,
+    pub visible_points: usize,
+}
+
+/// Result of a layered registration.
+#[derive(Clone, Debug, PartialEq)]
+pub struct IcpResult {
+    pub t_scene_model: Isometry3<f64>,
+    pub layers: Vec<LayerReport>,
+}
+
+impl IcpResult {
+    pub fn fitness(&self) -> f64 {
+        self.layers.last().map(|l| l.fitness).unwrap_or(0.0)
+    }
+    pub fn rmse(&self) -> f64 {
+        self.layers.last().map(|l| l.rmse).unwrap_or(0.0)
+    }
+}
+
+#[derive(Clone, Copy)]
+struct Corr {
+    src: u32,
+    tgt: u32,
+    d2: f32,
+}
+
+fn v3(p: &[f32; 3]) -> Vector3<f64> {
+    Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
+}
+
+fn correspondences(
+    model: &Model,
+    source: &[usize],
+    target: &Target,
+    t: &Isometry3<f64>,
+    max_distance: f64,
+    max_normal_angle: f64,
+) -> Vec<Corr> {
+    let max2 = (max_distance * max_distance) as f32;
+    let cos_min = max_normal_angle.cos();
+    let check_normals = max_normal_angle < std::f64::consts::PI;
+    source
+        .par_iter()
+        .with_min_len(256)
+        .filter_map(|&i| {
+            let p = t * Point3::from(v3(&model.points[i]));
+            let (j, d2) = target.tree.nearest(&[p.x as f32, p.y as f32, p.z as f32])?;
+            if d2 > max2 {
+                return None;
+            }
+            if check_normals {
+                if let Some(tn) = &target.normals {
+                    let ns = t.rotation * v3(&model.normals[i]);
+                    if ns.dot(&v3(&tn[j])) < cos_min {
+                        return None;
+                    }
+                }
+            }
+            Some(Corr {
+                src: i as u32,
+                tgt: j as u32,
+                d2,
+            })
+        })
+        .collect()
+}
+
+/// Plane-like covariance of a point with unit normal `n`: ε along the normal, 1 in the plane.
+fn plane_cov(n: &Vector3<f64>) -> Matrix3<f64> {
+    const EPS: f64 = 1e-3;
+    Matrix3::identity() - n * n.transpose() * (1.0 - EPS)
+}
+
+fn skew(a: &Vector3<f64>) -> Matrix3<f64> {
+    Matrix3::new(0.0, -a.z, a.y, a.z, 0.0, -a.x, -a.y, a.x, 0.0)
+}
+
+/// One update `dT` (scene frame, applied on the left: T ← dT·T) for the given correspondences.
+fn step(
+    method: Method,
+    kernel: Kernel,
+    model: &Model,
+    target: &Target,
+    t: &Isometry3<f64>,
+    corr: &[Corr],
+) -> Option<Isometry3<f64>> {
+    let src: Vec<Vector3<f64>> = corr
+        .iter()
+        .map(|c| (t * Point3::from(v3(&model.points[c.src as usize]))).coords)
+        .collect();
+    let centroid = src.iter().sum::<Vector3<f64>>() / src.len() as f64;
+    match method {
+        Method::PointToPoint => {
+            let w: Vec<f64> = corr
+                .iter()
+                .map(|c| kernel.weight((c.d2 as f64).sqrt()))
+                .collect();
+            let ws: f64 = w.iter().sum();
+            if ws <= 0.0 {
+                return None;
+            }
+            let q: Vec<Vector3<f64>> = corr
+                .iter()
+                .map(|c| v3(&target.points[c.tgt as usize]))
+                .collect();
+            let mp = src
+                .iter()
+                .zip(&w)
+                .map(|(p, w)| p * *w)
+                .sum::<Vector3<f64>>()
+                / ws;
+            let mq = q.iter().zip(&w).map(|(p, w)| p * *w).sum::<Vector3<f64>>() / ws;
+            let mut h = Matrix3::zeros();
+            for ((p, q), w) in src.iter().zip(&q).zip(&w) {
+                h += (q - mq) * (p - mp).transpose() * *w;
+            }
+            let r = kabsch_rotation(&h)?;
+            let tr = mq - r * mp;
+            Some(Isometry3::from_parts(
+                Translation3::from(tr),
+                UnitQuaternion::from_matrix(&r),
+            ))
+        }
+        Method::PointToPlane | Method::Generalized => {
+            let tn = target.normals.as_ref()?;
+            let rot = t.rotation;
+            let (h, g) = corr
+                .par_iter()
+                .zip(src.par_iter())
+                .with_min_len(256)
+                .fold(
+                    || (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros()),
+                    |(mut h, mut g), (c, p)| {
+                        let q = v3(&target.points[c.tgt as usize]);
+                        let n = v3(&tn[c.tgt as usize]);
+                        let a = p - centroid;
+                        if method == Method::PointToPlane {
+                            let r = (p - q).dot(&n);
+                            let w = kernel.weight(r);
+                            let j = Vector6::new(
+                                a.y * n.z - a.z * n.y,
+                                a.z * n.x - a.x * n.z,
+                                a.x * n.y - a.y * n.x,
+                                n.x,
+                                n.y,
+                                n.z,
+                            );
+                            h += j * j.transpose() * w;
+                            g += j * (w * r);
+                        } else {
+                            let ns = rot * v3(&model.normals[c.src as usize]);
+                            let m = (plane_cov(&n) + plane_cov(&ns))
+                                .try_inverse()
+                                .unwrap_or_else(Matrix3::identity);
+                            let r = q - p;
+                            let w = kernel.weight(r.norm());
+                            // r(ξ) = q − (p + ω×a + v): ∂r/∂ω = [a]×, ∂r/∂v = −I.
+                            let mut j = nalgebra::Matrix3x6::<f64>::zeros();
+                            j.fixed_view_mut::<3, 3>(0, 0).copy_from(&skew(&a));
+                            j.fixed_view_mut::<3, 3>(0, 3)
+                                .copy_from(&(-Matrix3::identity()));
+                            let jt_m = j.transpose() * m;
+                            h += jt_m * j * w;
+                            g += jt_m * r * w;
+                        }
+                        (h, g)
+                    },
+                )
+                .reduce(
+                    || (Matrix6::zeros(), Vector6::zeros()),
+                    |a, b| (a.0 + b.0, a.1 + b.1),
+                );
+            // Levenberg-Marquardt damping: a directly overhead view of flat faces leaves some
+            // directions weakly observed; the damping keeps those steps finite and small.
+            let lambda = 1e-6 * h.trace() / 6.0;
+            let hd = h + Matrix6::identity() * lambda;
+            let xi = hd.cholesky().map(|c| c.solve(&(-g)))?;
+            let omega = Vector3::new(xi[0], xi[1], xi[2]);
+            let v = Vector3::new(xi[3], xi[4], xi[5]);
+            let r = UnitQuaternion::from_scaled_axis(omega);
+            // Rotation about the centroid, then the translation: p ↦ c + R(p − c) + v.
+            let tr = centroid - r * centroid + v;
+            Some(Isometry3::from_parts(Translation3::from(tr), r))
+        }
+    }
+}
+
+/// Rotation maximising tr(Rᵀ H) for H = Σ q pᵀ (proper, det +1).
+pub(crate) fn kabsch_rotation(h: &Matrix3<f64>) -> Option<Matrix3<f64>> {
+    let svd = h.svd(true, true);
+    let u = svd.u?;
+    let vt = svd.v_t?;
+    let mut d = Matrix3::identity();
+    if (u * vt).determinant() < 0.0 {
+        d[(2, 2)] = -1.0;
+    }
+    Some(u * d * vt)
+}
+
+fn stats(corr: &[Corr], visible: usize) -> (f64, f64) {
+    if corr.is_empty() || visible == 0 {
+        return (0.0, 0.0);
+    }
+    let s: f64 = corr.iter().map(|c| c.d2 as f64).sum();
+    (
+        corr.len() as f64 / visible as f64,
+        (s / corr.len() as f64).sqrt(),
+    )
+}
+
+/// Register `model` to `target` starting from `t_scene_model_init`, layer by layer.
+/// With a `view`, each layer uses only the model points visible at its starting pose.
+pub fn register(
+    model: &Model,
+    target: &Target,
+    t_scene_model_init: &Isometry3<f64>,
+    layers: &[Layer],
+    convergence: &Convergence,
+    view: Option<&View>,
+) -> Result<IcpResult, IcpError> {
+    if target.points.is_empty() {
+        return Err(IcpError::Empty("scene"));
+    }
+    let mut t = *t_scene_model_init;
+    let mut reports = Vec::with_capacity(layers.len());
+    for (li, layer) in layers.iter().enumerate() {
+        if !(layer.max_distance > 0.0 && layer.max_distance.is_finite()) {
+            return Err(IcpError::BadLayer {
+                layer: li,
+                value: layer.max_distance,
+            });
+        }
+        if layer.method != Method::PointToPoint && target.normals.is_none() {
+            return Err(IcpError::MissingNormals("scene"));
+        }
+        let visible = model.visible(&t, view);
+        let mut iterations = 0;
+        let mut converged = false;
+        let mut prev_rmse = f64::INFINITY;
+        for _ in 0..layer.max_iterations {
+            let corr = correspondences(
+                model,
+                &visible,
+                target,
+                &t,
+                layer.max_distance,
+                layer.max_normal_angle,
+            );
+            if corr.len() < 6 {
+                return Err(IcpError::TooFewCorrespondences {
+                    layer: li,
+                    found: corr.len(),
+                    max_distance: layer.max_distance,
+                });
+            }
+            let (_, rmse) = stats(&corr, visible.len());
+            let Some(dt) = step(layer.method, layer.kernel, model, target, &t, &corr) else {
+                break;
+            };
+            t = dt * t;
+            iterations += 1;
+            let small = dt.translation.vector.norm() < convergence.translation
+                && dt.rotation.angle() < convergence.rotation;
+            let flat = prev_rmse.is_finite()
+                && (prev_rmse - rmse).abs() <= convergence.relative_rmse * prev_rmse.max(1e-12);
+            prev_rmse = rmse;
+            if small || flat {
+                converged = true;
+                break;
+            }
+        }
+        let corr = correspondences(
+            model,
+            &visible,
+            target,
+            &t,
+            layer.max_distance,
+            layer.max_normal_angle,
+        );
+        let (fitness, rmse) = stats(&corr, visible.len());
+        reports.push(LayerReport {
+            max_distance: layer.max_distance,
+            method: layer.method,
+            iterations,
+            converged,
+            fitness,
+            rmse,
+            correspondences: corr.len(),
+            visible_points: visible.len(),
+        });
+    }
+    Ok(IcpResult {
+        t_scene_model: t,
+        layers: reports,
+    })
+}
+
+/// Fitness and inlier RMSE of `model` at `t_scene_model` against `target`: the fraction of the
+/// (visible) model points with a scene point within `inlier_distance`, and their RMS distance.
+pub fn evaluate(
+    model: &Model,
+    target: &Target,
+    t_scene_model: &Isometry3<f64>,
+    inlier_distance: f64,
+    view: Option<&View>,
+) -> (f64, f64, usize) {
+    let visible = model.visible(t_scene_model, view);
+    let corr = correspondences(
+        model,
+        &visible,
+        target,
+        t_scene_model,
+        inlier_distance,
+        std::f64::consts::PI,
+    );
+    let (f, r) = stats(&corr, visible.len());
+    (f, r, visible.len())
+}
+
+/// Indices of target points within `distance` of the model placed at `t_scene_model`.
+pub fn explained_target_points(
+    model: &Model,
+    target: &Target,
+    t_scene_model: &Isometry3<f64>,
+    distance: f64,
+) -> Vec<usize> {
+    let mut hit = vec![false; target.points.len()];
+    let model_tree = KdTree3::new(
+        &model
+            .points
+            .iter()
+            .map(|p| {
+                let q = t_scene_model * Point3::from(v3(p));
+                [q.x as f32, q.y as f32, q.z as f32]
+            })
+            .collect::<Vec<_>>(),
+    );
+    let d2 = (distance * distance) as f32;
+    let flags: Vec<bool> = target
+        .points
+        .par_iter()
+        .map(|q| model_tree.nearest(q).is_some_and(|(_, d)| d <= d2))
+        .collect();
+    for (h, f) in hit.iter_mut().zip(flags) {
+        *h = f;
+    }
+    (0..hit.len()).filter(|&i| hit[i]).collect()
+}

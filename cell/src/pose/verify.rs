@@ -1,0 +1,243 @@
+//! Verification of a pose hypothesis: fitness, inlier RMSE and visible-surface coverage against
+//! per-part thresholds, giving Found, NotFound (with the failed criterion) or Ambiguous (a
+//! second hypothesis scores nearly as well at a pose that is not equivalent under the part's
+//! symmetries).
+
+use super::icp::{Model, Target};
+use super::visibility::View;
+use nalgebra::{Isometry3, Point3};
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Per-part acceptance thresholds (lengths in metres, angles in radians).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Thresholds {
+    /// A visible model point is explained when a scene point lies within this distance.
+    pub inlier_distance: f64,
+    /// Minimum fraction of the visible model points explained.
+    pub min_fitness: f64,
+    /// Maximum RMS distance of the explained points.
+    pub max_rmse: f64,
+    /// Minimum fraction of the whole model surface (all samples) seen and explained.
+    pub min_coverage: f64,
+    /// A second hypothesis within this much fitness of the best makes the result ambiguous.
+    pub ambiguity_margin: f64,
+    /// Poses closer than this (after symmetries) are the same detection.
+    pub same_translation: f64,
+    pub same_rotation: f64,
+}
+
+impl Default for Thresholds {
+    fn default() -> Self {
+        Thresholds {
+            inlier_distance: 0.002,
+            min_fitness: 0.6,
+            max_rmse: 0.0015,
+            min_coverage: 0.1,
+            ambiguity_margin: 0.05,
+            same_translation: 0.005,
+            same_rotation: 5f64.to_radians(),
+        }
+    }
+}
+
+/// Scores of one pose.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Score {
+    pub fitness: f64,
+    pub rmse: f64,
+    pub coverage: f64,
+    pub visible_points: usize,
+}
+
+/// The decision.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+#[serde(tag = "status", rename_all = "snake_case")]
+pub enum Verdict {
+    Found,
+    NotFound { reason: String },
+    Ambiguous { reason: String },
+}
+
+impl Verdict {
+    pub fn is_found(&self) -> bool {
+        matches!(self, Verdict::Found)
+    }
+}
+
+/// Score `model` at `t_scene_model` against `target`.
+pub fn score(
+    model: &Model,
+    target: &Target,
+    t_scene_model: &Isometry3<f64>,
+    th: &Thresholds,
+    view: Option<&View>,
+) -> Score {
+    let visible = model.visible(t_scene_model, view);
+    let d2max = (th.inlier_distance * th.inlier_distance) as f32;
+    let (hits, sum) = visible
+        .par_iter()
+        .map(|&i| {
+            let p = model.points[i];
+            let q = t_scene_model * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            match target.tree.nearest(&[q.x as f32, q.y as f32, q.z as f32]) {
+                Some((_, d2)) if d2 <= d2max => (1usize, d2 as f64),
+                _ => (0, 0.0),
+            }
+        })
+        .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+    Score {
+        fitness: if visible.is_empty() {
+            0.0
+        } else {
+            hits as f64 / visible.len() as f64
+        },
+        rmse: if hits == 0 {
+            0.0
+        } else {
+            (sum / hits as f64).sqrt()
+        },
+        coverage: hits as f64 / model.points.len().max(1) as f64,
+        visible_points: visible.len(),
+    }
+}
+
+/// Whether two poses of a part are the same up to its symmetries (T_model_model, identity
+/// implied).
+pub fn same_pose(
+    a: &Isometry3<f64>,
+    b: &Isometry3<f64>,
+    symmetries: &[Isometry3<f64>],
+    th: &Thresholds,
+) -> bool {
+    std::iter::once(Isometry3::identity())
+        .chain(symmetries.iter().copied())
+        .any(|s| {
+            let bs = b * s;
+            let e = a.inverse() * bs;
+            (a.translation.vector - bs.translation.vector).norm() <= th.same_translation
+                && e.rotation.angle() <= th.same_rotation
+        })
+}
+
+/// Check one score against the thresholds.
+pub fn accept(s: &Score, th: &Thresholds) -> Result<(), String> {
+    if s.fitness < th.min_fitness {
+        return Err(format!(
+            "fitness {:.3} below {:.3}",
+            s.fitness, th.min_fitness
+        ));
+    }
+    if s.rmse > th.max_rmse {
+        return Err(format!(
+            "inlier RMSE {:.2} mm above {:.2} mm",
+            s.rmse * 1e3,
+            th.max_rmse * 1e3
+        ));
+    }
+    if s.coverage < th.min_coverage {
+        return Err(format!(
+            "coverage {:.3} below {:.3}",
+            s.coverage, th.min_coverage
+        ));
+    }
+    Ok(())
+}
+
+/// Decide among scored candidates: the best by fitness (then RMSE) is checked against the
+/// thresholds; an accepted runner-up within `ambiguity_margin` at a pose not equivalent under
+/// the symmetries makes the result ambiguous. Returns the best index (None without candidates).
+pub fn decide(
+    candidates: &[(Isometry3<f64>, Score)],
+    symmetries: &[Isometry3<f64>],
+    th: &Thresholds,
+) -> (Option<usize>, Verdict) {
+    if candidates.is_empty() {
+        return (
+            None,
+            Verdict::NotFound {
+                reason: "no pose hypothesis".into(),
+            },
+        );
+    }
+    let mut order: Vec<usize> = (0..candidates.len()).collect();
+    order.sort_by(|&a, &b| {
+        let (sa, sb) = (&candidates[a].1, &candidates[b].1);
+        sb.fitness
+            .total_cmp(&sa.fitness)
+            .then(sa.rmse.total_cmp(&sb.rmse))
+    });
+    let best = order[0];
+    if let Err(reason) = accept(&candidates[best].1, th) {
+        return (Some(best), Verdict::NotFound { reason });
+    }
+    for &o in &order[1..] {
+        let (t, s) = &candidates[o];
+        if accept(s, th).is_ok()
+            && s.fitness >= candidates[best].1.fitness - th.ambiguity_margin
+            && !same_pose(&candidates[best].0, t, symmetries, th)
+        {
+            let (dt, dr) = super::metrics::pose_error(t, &candidates[best].0);
+            return (
+                Some(best),
+                Verdict::Ambiguous {
+                    reason: format!(
+                        "a second pose {:.1} mm / {:.1}° away scores fitness {:.3} vs {:.3}",
+                        dt * 1e3,
+                        dr.to_degrees(),
+                        s.fitness,
+                        candidates[best].1.fitness
+                    ),
+                },
+            );
+        }
+    }
+    (Some(best), Verdict::Found)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::Vector3;
+
+    fn s(f: f64) -> Score {
+        Score {
+            fitness: f,
+            rmse: 0.0005,
+            coverage: 0.3,
+            visible_points: 100,
+        }
+    }
+
+    #[test]
+    fn decisions() {
+        let th = Thresholds::default();
+        let a = Isometry3::translation(0.0, 0.0, 0.5);
+        let b = Isometry3::new(
+            Vector3::new(0.0, 0.0, 0.5),
+            Vector3::z() * std::f64::consts::PI,
+        );
+        assert_eq!(decide(&[(a, s(0.9))], &[], &th).1, Verdict::Found);
+        assert!(matches!(
+            decide(&[(a, s(0.3))], &[], &th).1,
+            Verdict::NotFound { .. }
+        ));
+        assert!(matches!(
+            decide(&[(a, s(0.9)), (b, s(0.88))], &[], &th).1,
+            Verdict::Ambiguous { .. }
+        ));
+        // The half turn is a symmetry: not ambiguous.
+        let half = [Isometry3::rotation(Vector3::z() * std::f64::consts::PI)];
+        assert_eq!(
+            decide(&[(a, s(0.9)), (b, s(0.88))], &half, &th),
+            (Some(0), Verdict::Found)
+        );
+        // A clearly worse runner-up is not ambiguous.
+        assert_eq!(
+            decide(&[(b, s(0.7)), (a, s(0.95))], &[], &th),
+            (Some(1), Verdict::Found)
+        );
+        assert!(matches!(decide(&[], &[], &th).1, Verdict::NotFound { .. }));
+    }
+}
