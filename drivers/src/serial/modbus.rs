@@ -455,3 +455,60 @@ mod tests {
         assert!(m.read_holding_registers(1, 0, 1).await.is_err());
     }
 }
+
+/// Opens a serial port (8N1, no flow control) for Modbus RTU at `baud`.
+pub fn open_serial(
+    port: &str,
+    baud: u32,
+    timeout: Duration,
+) -> Result<ModbusRtu<tokio_serial::SerialStream>, ModbusError> {
+    use tokio_serial::SerialPortBuilderExt;
+    let s = tokio_serial::new(port, baud)
+        .data_bits(tokio_serial::DataBits::Eight)
+        .parity(tokio_serial::Parity::None)
+        .stop_bits(tokio_serial::StopBits::One)
+        .flow_control(tokio_serial::FlowControl::None)
+        .open_native_async()
+        .map_err(|e| ModbusError::Io(std::io::Error::other(format!("serial port {port}: {e}"))))?;
+    Ok(ModbusRtu::new(s, timeout))
+}
+
+#[cfg(all(test, unix))]
+mod pty_tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn over_a_pty_pair() {
+        let (a, mut b) = tokio_serial::SerialStream::pair().expect("pty pair");
+        // a tiny device: answers 0x06 by echo and 0x03 with register value 7
+        tokio::spawn(async move {
+            let mut buf = [0u8; 64];
+            let mut have = Vec::new();
+            loop {
+                let Ok(n) = b.read(&mut buf).await else {
+                    return;
+                };
+                if n == 0 {
+                    return;
+                }
+                have.extend_from_slice(&buf[..n]);
+                if have.len() < 8 {
+                    continue;
+                }
+                let req: Vec<u8> = have.drain(..8).collect();
+                let mut r = vec![req[0], req[1]];
+                if req[1] == 0x03 {
+                    r.extend_from_slice(&[2, 0, 7]);
+                } else {
+                    r.extend_from_slice(&req[2..6]);
+                }
+                push_crc(&mut r);
+                let _ = b.write_all(&r).await;
+            }
+        });
+        let mut m = ModbusRtu::new(a, Duration::from_millis(500));
+        m.write_single_register(3, 1, 42).await.unwrap();
+        assert_eq!(m.read_holding_registers(3, 1, 1).await.unwrap(), vec![7]);
+        assert!(open_serial("/dev/does-not-exist", 9600, Duration::from_millis(10)).is_err());
+    }
+}
