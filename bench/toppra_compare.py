@@ -10,7 +10,7 @@ Rust code (scipy CubicSpline with chord-length knots and bc_type="natural", i.e.
 SplineInterpolator(ss, qs, bc_type="natural")), the SAME grid (every knot, each piece cut into
 equal parts no longer than length/1000, see programs/src/timing/toppra.rs::make_grid), and
 toppra's interpolation discretization, starting and ending at rest. Writes
-`toppra_results.json` (duration and solve time per path); the Rust test
+`toppra_results.json` (duration, solve time and solve + 500 Hz sampling time per path); the Rust test
 programs/tests/timing_toppra.rs and bench programs/benches/timing.rs read the same files.
 """
 import json
@@ -88,10 +88,16 @@ def main():
         with open(os.path.join(OUT, name), "w") as f:
             json.dump({"waypoints": qs.tolist(), "vmax": VMAX, "amax": AMAX}, f)
         times = []
+        times_sampled = []
         for _ in range(repeats):
             t0 = time.perf_counter()
             traj, grid = toppra_solve(qs, VMAX, AMAX)
-            times.append(time.perf_counter() - t0)
+            t1 = time.perf_counter()
+            tt = np.linspace(0, traj.duration, int(np.ceil(traj.duration / 0.002)) + 1)
+            _ = (traj(tt), traj(tt, 1), traj(tt, 2))
+            t2 = time.perf_counter()
+            times.append(t1 - t0)
+            times_sampled.append(t2 - t0)
         # Sampled at 500 Hz like the Rust output, to report the sampled limit ratios.
         ts = np.linspace(0, traj.duration, int(np.ceil(traj.duration / 0.002)) + 1)
         qd = traj(ts, 1)
@@ -105,6 +111,7 @@ def main():
             "duration": float(traj.duration),
             "solve_seconds_median": float(np.median(times)),
             "solve_seconds_min": float(np.min(times)),
+            "solve_and_sample_seconds_median": float(np.median(times_sampled)),
             "sampled_velocity_ratio": rv,
             "sampled_acceleration_ratio": ra,
         }

@@ -158,6 +158,8 @@ pub struct TimedPath {
     /// Largest |velocity| / vmax and |acceleration| / amax along the final continuous trajectory.
     pub max_velocity_ratio: f64,
     pub max_acceleration_ratio: f64,
+    /// How many bisect-and-re-solve rounds were needed (≤ `TimingOptions::refine_iterations`).
+    pub refinements: usize,
 }
 
 /// Time the cubic spline through `waypoints` (see [`JointSpline::through`]).
@@ -275,6 +277,7 @@ pub fn parameterize(
         time_scale: scale,
         max_velocity_ratio: rv / scale,
         max_acceleration_ratio: ra * inv2,
+        refinements: iter,
     })
 }
 
