@@ -1,3 +1,5 @@
 //! placeholder
 pub mod parts;
 pub mod controller;
+pub mod sensors;
+pub mod world;

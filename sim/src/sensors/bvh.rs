@@ -1,0 +1,536 @@
+//! Ray casting against triangle meshes: a binned-SAH bounding volume hierarchy per mesh (built
+//! once, in the mesh's own frame) and a scene of posed instances.
+
+use nalgebra::{Isometry3, Point3, Vector3};
+use programs::mesh::TriMesh;
+use std::sync::Arc;
+
+type V3 = Vector3<f32>;
+
+#[derive(Clone, Copy, Debug)]
+struct Aabb {
+    lo: V3,
+    hi: V3,
+}
+
+impl Aabb {
+    fn empty() -> Self {
+        Aabb {
+            lo: V3::repeat(f32::INFINITY),
+            hi: V3::repeat(f32::NEG_INFINITY),
+        }
+    }
+    fn grow(&mut self, p: &V3) {
+        self.lo = self.lo.inf(p);
+        self.hi = self.hi.sup(p);
+    }
+    fn merge(&mut self, o: &Aabb) {
+        self.lo = self.lo.inf(&o.lo);
+        self.hi = self.hi.sup(&o.hi);
+    }
+    fn area(&self) -> f32 {
+        let d = self.hi - self.lo;
+        if d.x < 0.0 {
+            return 0.0;
+        }
+        2.0 * (d.x * d.y + d.y * d.z + d.z * d.x)
+    }
+    /// Entry distance of the ray into the box, if it enters before `tmax`.
+    #[inline]
+    fn hit(&self, o: &V3, inv_d: &V3, tmax: f32) -> Option<f32> {
+        let t1 = (self.lo - o).component_mul(inv_d);
+        let t2 = (self.hi - o).component_mul(inv_d);
+        let tn = t1.inf(&t2).max();
+        let tf = t1.sup(&t2).min();
+        if tn <= tf && tf >= 0.0 && tn < tmax {
+            Some(tn.max(0.0))
+        } else {
+            None
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug)]
+struct Node {
+    bb: Aabb,
+    /// Leaf: first triangle; inner: index of the left child (right = left + 1).
+    first: u32,
+    /// Leaf: triangle count (> 0); inner: 0.
+    count: u32,
+}
+
+/// A ray hit: distance along the (unit) ray and the triangle's index.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Hit {
+    pub t: f32,
+    pub triangle: u32,
+    /// Unit geometric normal of the hit triangle, in the mesh frame, facing the ray origin.
+    pub normal: [f32; 3],
+}
+
+/// A triangle mesh with its BVH.
+pub struct MeshBvh {
+    nodes: Vec<Node>,
+    /// Per triangle (in BVH order): v0, e1 = v1 − v0, e2 = v2 − v0.
+    tris: Vec<[V3; 3]>,
+    /// Original triangle index per BVH slot.
+    ids: Vec<u32>,
+}
+
+const BINS: usize = 12;
+const LEAF: usize = 4;
+
+impl MeshBvh {
+    pub fn new(mesh: &TriMesh) -> MeshBvh {
+        let v = |i: u32| {
+            let p = mesh.vertices[i as usize];
+            V3::new(p[0] as f32, p[1] as f32, p[2] as f32)
+        };
+        let mut tris: Vec<[V3; 3]> = Vec::with_capacity(mesh.triangles.len());
+        let mut ids = Vec::with_capacity(mesh.triangles.len());
+        for (k, t) in mesh.triangles.iter().enumerate() {
+            if t.iter().any(|&i| i as usize >= mesh.vertices.len()) {
+                continue;
+            }
+            tris.push([v(t[0]), v(t[1]), v(t[2])]);
+            ids.push(k as u32);
+        }
+        let centroids: Vec<V3> = tris.iter().map(|t| (t[0] + t[1] + t[2]) / 3.0).collect();
+        let mut order: Vec<u32> = (0..tris.len() as u32).collect();
+        let mut nodes = vec![Node {
+            bb: Aabb::empty(),
+            first: 0,
+            count: tris.len() as u32,
+        }];
+        let mut stack = vec![0usize];
+        while let Some(ni) = stack.pop() {
+            let (first, count) = (nodes[ni].first as usize, nodes[ni].count as usize);
+            let mut bb = Aabb::empty();
+            let mut cb = Aabb::empty();
+            for &k in &order[first..first + count] {
+                for p in &tris[k as usize] {
+                    bb.grow(p);
+                }
+                cb.grow(&centroids[k as usize]);
+            }
+            nodes[ni].bb = bb;
+            if count <= LEAF {
+                continue;
+            }
+            // Binned SAH over the longest centroid axis.
+            let ext = cb.hi - cb.lo;
+            let axis = if ext.x >= ext.y && ext.x >= ext.z {
+                0
+            } else if ext.y >= ext.z {
+                1
+            } else {
+                2
+            };
+            if ext[axis] <= 0.0 {
+                continue;
+            }
+            let scale = BINS as f32 / ext[axis];
+            let bin_of = |k: u32| {
+                (((centroids[k as usize][axis] - cb.lo[axis]) * scale) as usize).min(BINS - 1)
+            };
+            let mut bins = [(Aabb::empty(), 0usize); BINS];
+            for &k in &order[first..first + count] {
+                let b = &mut bins[bin_of(k)];
+                b.1 += 1;
+                for p in &tris[k as usize] {
+                    b.0.grow(p);
+                }
+            }
+            let mut best = (f32::INFINITY, 0);
+            for split in 1..BINS {
+                let (mut l, mut r) = (Aabb::empty(), Aabb::empty());
+                let (mut nl, mut nr) = (0, 0);
+                for b in &bins[..split] {
+                    l.merge(&b.0);
+                    nl += b.1;
+                }
+                for b in &bins[split..] {
+                    r.merge(&b.0);
+                    nr += b.1;
+                }
+                if nl == 0 || nr == 0 {
+                    continue;
+                }
+                let cost = l.area() * nl as f32 + r.area() * nr as f32;
+                if cost < best.0 {
+                    best = (cost, split);
+                }
+            }
+            if best.1 == 0 || best.0 >= bb.area() * count as f32 {
+                continue;
+            }
+            let slice = &mut order[first..first + count];
+            let mut i = 0;
+            for j in 0..slice.len() {
+                if bin_of(slice[j]) < best.1 {
+                    slice.swap(i, j);
+                    i += 1;
+                }
+            }
+            let left = nodes.len();
+            nodes.push(Node {
+                bb: Aabb::empty(),
+                first: first as u32,
+                count: i as u32,
+            });
+            nodes.push(Node {
+                bb: Aabb::empty(),
+                first: (first + i) as u32,
+                count: (count - i) as u32,
+            });
+            nodes[ni].first = left as u32;
+            nodes[ni].count = 0;
+            stack.push(left);
+            stack.push(left + 1);
+        }
+        let tris_sorted = order.iter().map(|&k| {
+            let t = tris[k as usize];
+            [t[0], t[1] - t[0], t[2] - t[0]]
+        });
+        MeshBvh {
+            tris: tris_sorted.collect(),
+            ids: order.iter().map(|&k| ids[k as usize]).collect(),
+            nodes,
+        }
+    }
+
+    pub fn triangle_count(&self) -> usize {
+        self.tris.len()
+    }
+
+    /// Bounding box `(lo, hi)` of the mesh, in its frame.
+    pub fn bounds(&self) -> ([f32; 3], [f32; 3]) {
+        let bb = self.nodes[0].bb;
+        (bb.lo.into(), bb.hi.into())
+    }
+
+    /// Nearest hit of the ray `o + t·d` (d unit) with `t` in `(0, tmax)`.
+    pub fn cast(&self, o: &V3, d: &V3, tmax: f32) -> Option<Hit> {
+        if self.tris.is_empty() {
+            return None;
+        }
+        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        let mut best: Option<(f32, usize)> = None;
+        let mut tbest = tmax;
+        let mut stack = [0u32; 64];
+        let mut sp = 0;
+        if self.nodes[0].bb.hit(o, &inv_d, tbest).is_none() {
+            return None;
+        }
+        stack[sp] = 0;
+        sp += 1;
+        while sp > 0 {
+            sp -= 1;
+            let node = &self.nodes[stack[sp] as usize];
+            if node.bb.hit(o, &inv_d, tbest).is_none() {
+                continue;
+            }
+            if node.count > 0 {
+                for k in node.first as usize..(node.first + node.count) as usize {
+                    if let Some(t) = intersect(&self.tris[k], o, d) {
+                        if t < tbest {
+                            tbest = t;
+                            best = Some((t, k));
+                        }
+                    }
+                }
+            } else {
+                let (l, r) = (node.first as usize, node.first as usize + 1);
+                let tl = self.nodes[l].bb.hit(o, &inv_d, tbest);
+                let tr = self.nodes[r].bb.hit(o, &inv_d, tbest);
+                match (tl, tr) {
+                    (Some(a), Some(b)) => {
+                        let (near, far) = if a <= b { (l, r) } else { (r, l) };
+                        if sp + 2 <= stack.len() {
+                            stack[sp] = far as u32;
+                            stack[sp + 1] = near as u32;
+                            sp += 2;
+                        }
+                    }
+                    (Some(_), None) if sp < stack.len() => {
+                        stack[sp] = l as u32;
+                        sp += 1;
+                    }
+                    (None, Some(_)) if sp < stack.len() => {
+                        stack[sp] = r as u32;
+                        sp += 1;
+                    }
+                    _ => {}
+                }
+            }
+        }
+        best.map(|(t, k)| {
+            let [_, e1, e2] = self.tris[k];
+            let mut n = e1.cross(&e2).normalize();
+            if n.dot(d) > 0.0 {
+                n = -n;
+            }
+            Hit {
+                t,
+                triangle: self.ids[k],
+                normal: n.into(),
+            }
+        })
+    }
+}
+
+/// Möller–Trumbore; both faces.
+#[inline]
+fn intersect(t: &[V3; 3], o: &V3, d: &V3) -> Option<f32> {
+    let [v0, e1, e2] = t;
+    let p = d.cross(e2);
+    let det = e1.dot(&p);
+    if det.abs() < 1e-12 {
+        return None;
+    }
+    let inv = 1.0 / det;
+    let s = o - v0;
+    let u = s.dot(&p) * inv;
+    if !(0.0..=1.0).contains(&u) {
+        return None;
+    }
+    let q = s.cross(e1);
+    let v = d.dot(&q) * inv;
+    if v < 0.0 || u + v > 1.0 {
+        return None;
+    }
+    let t = e2.dot(&q) * inv;
+    (t > 1e-6).then_some(t)
+}
+
+/// Surface appearance.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Material {
+    /// Diffuse reflectance in [0, 1].
+    pub albedo: f32,
+    /// Shiny (metal) surfaces saturate the sensor near the mirror direction.
+    pub specular: bool,
+}
+
+impl Default for Material {
+    fn default() -> Self {
+        Material {
+            albedo: 0.6,
+            specular: false,
+        }
+    }
+}
+
+/// A checkerboard printed on the `z = 0` face of an instance: `cols × rows` inner corners,
+/// `square` apart, corner 0 at the origin, with one white square of margin around the squares.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Checker {
+    pub cols: u32,
+    pub rows: u32,
+    pub square: f64,
+}
+
+/// A mesh placed in the scene.
+#[derive(Clone)]
+pub struct Instance {
+    pub mesh: Arc<MeshBvh>,
+    /// `T_scene_object`.
+    pub pose: Isometry3<f64>,
+    /// Ground-truth label of every pixel that sees this object (index into [`Scene::labels`]).
+    pub label: u16,
+    pub material: Material,
+    pub checker: Option<Checker>,
+}
+
+/// What a scene ray hit.
+#[derive(Clone, Copy, Debug)]
+pub struct SceneHit {
+    pub t: f32,
+    pub instance: usize,
+    /// Unit normal in the scene frame, facing the ray origin.
+    pub normal: V3,
+    /// The hit point in the instance's frame.
+    pub local: Point3<f32>,
+}
+
+struct Placed {
+    to_local: Isometry3<f32>,
+    to_scene: Isometry3<f32>,
+    lo: V3,
+    hi: V3,
+}
+
+/// Posed instances, ready for ray casting (frame: `scene`, usually the robot base).
+pub struct Scene {
+    pub instances: Vec<Instance>,
+    /// Label names; label 0 is `none` (no hit).
+    pub labels: Vec<String>,
+    placed: Vec<Placed>,
+}
+
+impl Scene {
+    pub fn new(instances: Vec<Instance>, labels: Vec<String>) -> Scene {
+        let placed = instances
+            .iter()
+            .map(|inst| {
+                let to_scene: Isometry3<f32> = inst.pose.cast();
+                let (lo, hi) = inst.mesh.bounds();
+                let mut bb = Aabb::empty();
+                for i in 0..8 {
+                    let c = V3::new(
+                        if i & 1 == 0 { lo[0] } else { hi[0] },
+                        if i & 2 == 0 { lo[1] } else { hi[1] },
+                        if i & 4 == 0 { lo[2] } else { hi[2] },
+                    );
+                    bb.grow(&(to_scene * Point3::from(c)).coords);
+                }
+                Placed {
+                    to_local: to_scene.inverse(),
+                    to_scene,
+                    lo: bb.lo,
+                    hi: bb.hi,
+                }
+            })
+            .collect();
+        Scene {
+            instances,
+            labels,
+            placed,
+        }
+    }
+
+    /// Nearest hit of the ray `o + t·d` (scene frame, d unit) with `t < tmax`.
+    pub fn cast(&self, o: &V3, d: &V3, tmax: f32) -> Option<SceneHit> {
+        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        let mut best: Option<SceneHit> = None;
+        let mut tbest = tmax;
+        for (i, (inst, pl)) in self.instances.iter().zip(&self.placed).enumerate() {
+            if (Aabb {
+                lo: pl.lo,
+                hi: pl.hi,
+            })
+            .hit(o, &inv_d, tbest)
+            .is_none()
+            {
+                continue;
+            }
+            let lo = (pl.to_local * Point3::from(*o)).coords;
+            let ld = pl.to_local.rotation * d;
+            if let Some(h) = inst.mesh.cast(&lo, &ld, tbest) {
+                tbest = h.t;
+                best = Some(SceneHit {
+                    t: h.t,
+                    instance: i,
+                    normal: pl.to_scene.rotation * V3::from(h.normal),
+                    local: Point3::from(lo + ld * h.t),
+                });
+            }
+        }
+        best
+    }
+
+    /// Whether anything lies on the segment from `a` to `b` (ends excluded by `eps`).
+    pub fn occluded(&self, a: &V3, b: &V3, eps: f32) -> bool {
+        let d = b - a;
+        let len = d.norm();
+        if len <= 2.0 * eps {
+            return false;
+        }
+        let d = d / len;
+        self.cast(&(a + d * eps), &d, len - 2.0 * eps).is_some()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube() -> TriMesh {
+        let mut m = TriMesh::default();
+        for z in [0.0, 1.0] {
+            for y in [0.0, 1.0] {
+                for x in [0.0, 1.0] {
+                    m.vertices.push([x, y, z]);
+                }
+            }
+        }
+        m.triangles = vec![
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ];
+        m
+    }
+
+    #[test]
+    fn bvh_matches_brute_force_on_random_rays() {
+        use rand::{Rng, SeedableRng};
+        let mesh = crate::parts::feature_box();
+        let bvh = MeshBvh::new(&mesh);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        let brute = |o: &V3, d: &V3| {
+            mesh.triangles
+                .iter()
+                .filter_map(|t| {
+                    let v = |i: u32| V3::from(mesh.vertices[i as usize].map(|c| c as f32));
+                    intersect(&[v(t[0]), v(t[1]) - v(t[0]), v(t[2]) - v(t[0])], o, d)
+                })
+                .fold(f32::INFINITY, f32::min)
+        };
+        let mut hits = 0;
+        for _ in 0..2000 {
+            let o = V3::new(
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.5..0.5),
+                rng.random_range(-0.3..0.6),
+            );
+            let target = V3::new(
+                rng.random_range(-0.1..0.1),
+                rng.random_range(-0.1..0.1),
+                rng.random_range(0.0..0.2),
+            );
+            let d = (target - o).normalize();
+            let want = brute(&o, &d);
+            match bvh.cast(&o, &d, f32::INFINITY) {
+                Some(h) => {
+                    hits += 1;
+                    assert!((h.t - want).abs() < 1e-6, "{} vs {want}", h.t);
+                }
+                None => assert!(want.is_infinite()),
+            }
+        }
+        assert!(hits > 1000);
+    }
+
+    #[test]
+    fn scene_cast_uses_instance_poses() {
+        let bvh = Arc::new(MeshBvh::new(&cube()));
+        let inst = Instance {
+            mesh: bvh,
+            pose: Isometry3::translation(2.0, 0.0, 0.0),
+            label: 1,
+            material: Material::default(),
+            checker: None,
+        };
+        let scene = Scene::new(vec![inst], vec!["none".into(), "cube".into()]);
+        let h = scene
+            .cast(&V3::new(0.0, 0.5, 0.5), &V3::x(), 100.0)
+            .unwrap();
+        assert!((h.t - 2.0).abs() < 1e-6);
+        assert!((h.normal - (-V3::x())).norm() < 1e-6);
+        assert!(scene
+            .cast(&V3::new(0.0, 0.5, 0.5), &(-V3::x()), 100.0)
+            .is_none());
+        assert!(scene.occluded(&V3::new(0.0, 0.5, 0.5), &V3::new(4.0, 0.5, 0.5), 1e-4));
+        assert!(!scene.occluded(&V3::new(0.0, 0.5, 0.5), &V3::new(1.9, 0.5, 0.5), 1e-4));
+    }
+}
