@@ -25,6 +25,10 @@ fn config(cell: &FakeCell) -> ControlConfig {
     };
     c.script_addr = cell.script_addr.clone();
     c.start_timeout = Duration::from_secs(3);
+    // the default is 50 ms; the tests run on a loaded 2-core machine where a test thread can
+    // be descheduled for tens of ms, so they use 250 ms to stay deterministic
+    assert_eq!(c.watchdog_timeout, Duration::from_millis(50));
+    c.watchdog_timeout = Duration::from_millis(250);
     c
 }
 
@@ -71,7 +75,7 @@ async fn each_command_and_status() {
     assert_eq!(st.runtime_state, RuntimeState::Playing);
     assert!(st.program_running);
     assert_eq!(st.script_state, ScriptState::Idle);
-    assert_eq!(cell.prog.lock().unwrap().watchdog_timeout, 0.05);
+    assert_eq!(cell.prog.lock().unwrap().watchdog_timeout, 0.25);
 
     let q = [0.1, -1.4, 1.5, -1.6, -1.5, 0.2];
     let m = ctl.move_j(q, 1.4, 1.0).await.unwrap();
@@ -162,7 +166,14 @@ async fn watchdog_stops_the_robot_when_the_pc_stops_writing() {
         .unwrap();
     tokio::time::sleep(Duration::from_millis(50)).await;
     ctl.pause_watchdog(true);
+    let paused = std::time::Instant::now();
     let e = ctl.wait(&m, T).await.unwrap_err();
+    // stopped after the watchdog time, not before
+    assert!(
+        paused.elapsed() >= Duration::from_millis(240),
+        "{:?}",
+        paused.elapsed()
+    );
     assert!(matches!(e, ControlError::WatchdogStopped(_)), "{e}");
     assert_eq!(ctl.status().script_state, ScriptState::WatchdogStopped);
     let q = ctl.status().actual_q;
@@ -180,7 +191,7 @@ async fn watchdog_stops_the_robot_when_the_pc_stops_writing() {
     ));
     // writing again + a new command recovers
     ctl.pause_watchdog(false);
-    tokio::time::sleep(Duration::from_millis(30)).await;
+    tokio::time::sleep(Duration::from_millis(50)).await;
     let m = ctl.reset().await.unwrap();
     ctl.wait(&m, T).await.unwrap();
     let m = ctl
@@ -312,7 +323,7 @@ async fn connection_drop_mid_stream_stops_reports_and_reconnects() {
     // the stream's setpoints stopped: within the watchdog time the script stops servoing
     let mut rx = ctl.subscribe();
     tokio::time::timeout(
-        Duration::from_millis(500),
+        Duration::from_millis(1500),
         rx.wait_for(|s| {
             matches!(
                 ScriptState::from_raw(s.data.script_state),
@@ -321,7 +332,7 @@ async fn connection_drop_mid_stream_stops_reports_and_reconnects() {
         }),
     )
     .await
-    .expect("robot stopped within 500 ms")
+    .expect("robot stopped within 1.5 s")
     .unwrap();
     let q = cell.prog.lock().unwrap().q;
     tokio::time::sleep(Duration::from_millis(50)).await;
