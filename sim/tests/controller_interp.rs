@@ -13,14 +13,27 @@ struct MockHost {
 }
 
 impl Host for MockHost {
-    fn call(&mut self, _t: usize, name: &str, args: &[(Option<String>, Value)], _line: u32) -> Result<Option<Outcome>, String> {
+    fn call(
+        &mut self,
+        _t: usize,
+        name: &str,
+        args: &[(Option<String>, Value)],
+        _line: u32,
+    ) -> Result<Option<Outcome>, String> {
         Ok(Some(match name {
             "textmsg" => {
-                self.log.push(args.iter().map(|(_, v)| v.to_string()).collect::<Vec<_>>().join(""));
+                self.log.push(
+                    args.iter()
+                        .map(|(_, v)| v.to_string())
+                        .collect::<Vec<_>>()
+                        .join(""),
+                );
                 Outcome::Value(Value::None)
             }
             "sync" => Outcome::Block(Wait::Cycle(self.cycle + 1)),
-            "sleep" => Outcome::Block(Wait::Cycle(self.cycle + (args[0].1.as_f64()? / 0.002).round() as u64)),
+            "sleep" => Outcome::Block(Wait::Cycle(
+                self.cycle + (args[0].1.as_f64()? / 0.002).round() as u64,
+            )),
             "movej" => {
                 self.moves.push(args.to_vec());
                 self.motion_id += 1;
@@ -105,12 +118,16 @@ def prog():
     tmp = 5
   end
   def shadow():
-    counter = 100
+    local counter = 100
     return counter
+  end
+  def free():
+    counter = counter + 10
   end
   bump()
   bump()
   s = shadow()
+  free()
   l = [1, 2.5, [3, 4]]
   l[0] = 10
   pp = p[0.1, 0.2, 0.3, 0, 0, 0]
@@ -120,8 +137,9 @@ end
 "#;
     let (st, h, it) = run(src, 100);
     assert_eq!(st, Status::Finished, "{:?}", h.log);
-    assert_eq!(h.log, vec!["2 100 [10, 2.5, [3, 4]] 0.5 3 4"]);
-    assert_eq!(it.global("counter"), Some(&Value::Int(2)));
+    assert_eq!(h.log, vec!["12 100 [10, 2.5, [3, 4]] 0.5 3 4"]);
+    // a free variable assigned in a function binds to the existing global
+    assert_eq!(it.global("counter"), Some(&Value::Int(12)));
     assert_eq!(it.global("tmp"), None);
 }
 
@@ -165,12 +183,32 @@ fn motion_blocks_the_calling_thread_and_keywords_pass_through() {
 #[test]
 fn runtime_errors_name_the_line() {
     let cases = [
-        ("def p():\n  x = 1\n  y = x + undefined_var\nend\n", 3, "undefined_var"),
-        ("def p():\n  l = [1, 2]\n\n  l[5] = 1\nend\n", 4, "out of range"),
+        (
+            "def p():\n  x = 1\n  y = x + undefined_var\nend\n",
+            3,
+            "undefined_var",
+        ),
+        (
+            "def p():\n  l = [1, 2]\n\n  l[5] = 1\nend\n",
+            4,
+            "out of range",
+        ),
         ("def p():\n  x = 1 / 0\nend\n", 2, "division by zero"),
-        ("def p():\n  socket_open(\"1.2.3.4\", 5)\nend\n", 2, "socket_open"),
-        ("def p():\n  def f():\n    sync()\n    return 1\n  end\n  x = 1 + f()\nend\n", 3, "must be called as a statement"),
-        ("def p():\n  if 3:\n  end\n  if \"s\":\n  end\nend\n", 4, "boolean"),
+        (
+            "def p():\n  socket_open(\"1.2.3.4\", 5)\nend\n",
+            2,
+            "socket_open",
+        ),
+        (
+            "def p():\n  def f():\n    sync()\n    return 1\n  end\n  x = 1 + f()\nend\n",
+            3,
+            "must be called as a statement",
+        ),
+        (
+            "def p():\n  if 3:\n  end\n  if \"s\":\n  end\nend\n",
+            4,
+            "boolean",
+        ),
         ("def p():\n  pose_inv(nope=1)\nend\n", 2, "no parameter"),
     ];
     for (src, line, needle) in cases {
@@ -194,7 +232,8 @@ fn halt_stops_the_program() {
 
 #[test]
 fn busy_loop_is_preempted_not_hung() {
-    let src = "def p():\n  i = 0\n  while i < 300000:\n    i = i + 1\n  end\n  textmsg(cycle())\nend\n";
+    let src =
+        "def p():\n  i = 0\n  while i < 300000:\n    i = i + 1\n  end\n  textmsg(cycle())\nend\n";
     let (st, h, _) = run(src, 100);
     assert_eq!(st, Status::Finished);
     // 100 000 statements per cycle → spread over several cycles

@@ -1,15 +1,18 @@
 //! The emulator over TCP: dashboard state machine, script port, RTDE handshake and bytes.
 
 use sim::controller::{
-    robot_mode, runtime_state, safety_mode, ArmKinematics, ChainKinematics, Emulator, EmulatorConfig,
-    EmulatorHandle,
+    robot_mode, runtime_state, safety_mode, ArmKinematics, ChainKinematics, Emulator,
+    EmulatorConfig, EmulatorHandle,
 };
 use std::net::{IpAddr, Ipv4Addr};
 use std::time::Duration;
 use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
 use tokio::net::TcpStream;
 
-const URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/robots/ur_description/ur5e.urdf");
+const URDF: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../shared/robots/ur_description/ur5e.urdf"
+);
 
 fn kin() -> Box<dyn ArmKinematics> {
     Box::new(ChainKinematics::from_urdf_file(std::path::Path::new(URDF)).expect("UR5e URDF"))
@@ -37,7 +40,11 @@ impl Dash {
     }
     async fn cmd(&mut self, c: &str) -> String {
         self.w.write_all(format!("{c}\n").as_bytes()).await.unwrap();
-        tokio::time::timeout(Duration::from_secs(5), self.r.next_line()).await.unwrap().unwrap().unwrap_or_default()
+        tokio::time::timeout(Duration::from_secs(5), self.r.next_line())
+            .await
+            .unwrap()
+            .unwrap()
+            .unwrap_or_default()
     }
     async fn wait_for(&mut self, c: &str, want: &str) {
         for _ in 0..500 {
@@ -56,7 +63,10 @@ async fn dashboard_state_machine() {
     let (mut d, greeting) = Dash::connect(&h).await;
     assert_eq!(greeting, "Connected: Universal Robots Dashboard Server");
     assert_eq!(d.cmd("robotmode").await, "Robotmode: POWER_OFF");
-    assert_eq!(d.cmd("brake release").await, "Failed to execute: brake release");
+    assert_eq!(
+        d.cmd("brake release").await,
+        "Failed to execute: brake release"
+    );
     assert_eq!(d.cmd("play").await, "Failed to execute: play");
     assert_eq!(d.cmd("power on").await, "Powering on");
     d.wait_for("robotmode", "Robotmode: IDLE").await;
@@ -66,11 +76,17 @@ async fn dashboard_state_machine() {
     assert_eq!(d.cmd("safetystatus").await, "Safetystatus: NORMAL");
     assert_eq!(d.cmd("running").await, "Program running: false");
     assert_eq!(d.cmd("programState").await, "STOPPED");
-    assert_eq!(d.cmd("load nothing.urp").await, "File not found: nothing.urp");
+    assert_eq!(
+        d.cmd("load nothing.urp").await,
+        "File not found: nothing.urp"
+    );
     assert_eq!(d.cmd("get loaded program").await, "No program loaded");
     assert_eq!(d.cmd("stop").await, "Failed to execute: stop");
     assert_eq!(d.cmd("pause").await, "Failed to execute: pause");
-    assert_eq!(d.cmd("unlock protective stop").await, "Failed to execute: unlock protective stop");
+    assert_eq!(
+        d.cmd("unlock protective stop").await,
+        "Failed to execute: unlock protective stop"
+    );
     assert_eq!(d.cmd("close safety popup").await, "closing safety popup");
     assert_eq!(d.cmd("is in remote control").await, "true");
     assert!(d.cmd("PolyscopeVersion").await.starts_with("URSoftware 5."));
@@ -81,14 +97,25 @@ async fn dashboard_state_machine() {
     assert_eq!(d.cmd("close popup").await, "closing popup");
     assert_eq!(d.cmd("addToLog hi there").await, "Added log message");
     assert_eq!(d.cmd("get operational mode").await, "NONE");
-    assert_eq!(d.cmd("set operational mode automatic").await, "Operational mode AUTOMATIC is set");
+    assert_eq!(
+        d.cmd("set operational mode automatic").await,
+        "Operational mode AUTOMATIC is set"
+    );
     assert_eq!(d.cmd("get operational mode").await, "AUTOMATIC");
-    assert!(d.cmd("clear operational mode").await.starts_with("No longer controlling the operational mode."));
+    assert!(d
+        .cmd("clear operational mode")
+        .await
+        .starts_with("No longer controlling the operational mode."));
     assert_eq!(d.cmd("saveLog").await, "Log saved to disk");
-    assert_eq!(d.cmd("frobnicate").await, "could not understand: 'frobnicate'");
+    assert_eq!(
+        d.cmd("frobnicate").await,
+        "could not understand: 'frobnicate'"
+    );
     // a program from the script port: PLAYING, pause, resume, stop
     let mut s = TcpStream::connect(h.script_addrs[1]).await.unwrap();
-    s.write_all(b"def waiter():\n  while True:\n    sleep(0.01)\n  end\nend\n").await.unwrap();
+    s.write_all(b"def waiter():\n  while True:\n    sleep(0.01)\n  end\nend\n")
+        .await
+        .unwrap();
     d.wait_for("running", "Program running: true").await;
     assert_eq!(d.cmd("programState").await, "PLAYING waiter");
     assert_eq!(d.cmd("pause").await, "Pausing program");
@@ -114,7 +141,11 @@ async fn script_port_movej_reaches_target() {
     let h = start(12, robot_mode::RUNNING).await;
     let goal = [0.3, -1.4, 1.2, -1.3, -1.6, 0.2];
     let mut s = TcpStream::connect(h.script_addrs[2]).await.unwrap();
-    s.write_all(format!("def go():\n  movej({goal:?}, a=4, v=3)\n  textmsg(\"arrived\")\nend\n").as_bytes()).await.unwrap();
+    s.write_all(
+        format!("def go():\n  movej({goal:?}, a=4, v=3)\n  textmsg(\"arrived\")\nend\n").as_bytes(),
+    )
+    .await
+    .unwrap();
     let mut ok = false;
     for _ in 0..400 {
         tokio::time::sleep(Duration::from_millis(10)).await;
@@ -129,15 +160,23 @@ async fn script_port_movej_reaches_target() {
         assert!((q[k] - goal[k]).abs() < 1e-4, "joint {k}");
     }
     // a runtime error goes to the text-message log
-    s.write_all(b"def bad():\n  x = 1\n  unknown_call(3)\nend\n").await.unwrap();
+    s.write_all(b"def bad():\n  x = 1\n  unknown_call(3)\nend\n")
+        .await
+        .unwrap();
     for _ in 0..200 {
         tokio::time::sleep(Duration::from_millis(10)).await;
-        if h.messages().iter().any(|m| m.message.contains("unknown_call")) {
+        if h.messages()
+            .iter()
+            .any(|m| m.message.contains("unknown_call"))
+        {
             break;
         }
     }
     let m = h.messages();
-    let e = m.iter().find(|m| m.message.contains("unknown_call")).expect("runtime error reported");
+    let e = m
+        .iter()
+        .find(|m| m.message.contains("unknown_call"))
+        .expect("runtime error reported");
     assert!(e.message.contains("line 3") && e.level == 1, "{e:?}");
     h.shutdown();
 }
@@ -153,7 +192,10 @@ async fn send(s: &mut TcpStream, t: u8, payload: &[u8]) {
 
 async fn recv(s: &mut TcpStream) -> (u8, Vec<u8>) {
     let mut h = [0u8; 3];
-    tokio::time::timeout(Duration::from_secs(5), s.read_exact(&mut h)).await.unwrap().unwrap();
+    tokio::time::timeout(Duration::from_secs(5), s.read_exact(&mut h))
+        .await
+        .unwrap()
+        .unwrap();
     let n = u16::from_be_bytes([h[0], h[1]]) as usize - 3;
     let mut p = vec![0u8; n];
     s.read_exact(&mut p).await.unwrap();
@@ -202,7 +244,12 @@ async fn rtde_handshake_and_data_bytes() {
     assert!(out_id >= 1);
     assert_eq!(&p[1..], b"DOUBLE,VECTOR6D,INT32");
     // I: two recipes; a second client gets IN_USE
-    send(&mut s, b'I', b"input_int_register_24,input_double_register_24").await;
+    send(
+        &mut s,
+        b'I',
+        b"input_int_register_24,input_double_register_24",
+    )
+    .await;
     let (t, p) = recv_not_m(&mut s).await;
     assert_eq!(t, b'I');
     let in_id = p[0];
@@ -236,7 +283,10 @@ async fn rtde_handshake_and_data_bytes() {
         let q0 = f64::from_be_bytes(p[9..17].try_into().unwrap());
         let st = h.state();
         assert!((q0 - st.actual_q[0]).abs() < 1e-12);
-        assert_eq!(i32::from_be_bytes(p[57..61].try_into().unwrap()), robot_mode::RUNNING);
+        assert_eq!(
+            i32::from_be_bytes(p[57..61].try_into().unwrap()),
+            robot_mode::RUNNING
+        );
     }
     // U input: writes the registers; a script sees them
     let mut u = vec![in_id];
@@ -295,7 +345,10 @@ async fn rtde_setup_accepts_every_output_variable_and_v1() {
         assert_eq!(recv_not_m(&mut s).await, (b'S', vec![1]));
         let (t, p) = recv_not_m(&mut s).await;
         assert_eq!(t, b'U');
-        let size: usize = c.iter().map(|n| all.iter().find(|(m, _)| m == n).unwrap().1.size()).sum();
+        let size: usize = c
+            .iter()
+            .map(|n| all.iter().find(|(m, _)| m == n).unwrap().1.size())
+            .sum();
         assert_eq!(p.len(), 1 + size);
         send(&mut s, b'P', &[]).await;
         loop {
@@ -317,6 +370,9 @@ async fn rtde_setup_accepts_every_output_variable_and_v1() {
     let (t, p) = recv_not_m(&mut s1).await;
     assert_eq!(t, b'U');
     assert_eq!(p.len(), 8);
-    assert_eq!(i32::from_be_bytes(p[4..8].try_into().unwrap()), safety_mode::NORMAL);
+    assert_eq!(
+        i32::from_be_bytes(p[4..8].try_into().unwrap()),
+        safety_mode::NORMAL
+    );
     h.shutdown();
 }

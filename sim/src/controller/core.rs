@@ -4,6 +4,9 @@
 //! randomness: the same inputs give the same states) and its motion and safety part does
 //! not allocate; the URScript evaluator allocates only for list/string values it creates.
 
+// Per-joint loops index several arrays at once.
+#![allow(clippy::needless_range_loop)]
+
 use super::kinematics::{ArmKinematics, ContactMonitor};
 use super::motion::Profile;
 use super::script::builtins::{bind, iso_to_pose, pose_to_iso};
@@ -71,11 +74,35 @@ pub struct ContactEvent {
 #[derive(Clone, Copy, Debug)]
 enum Motion {
     Idle,
-    Joint { q0: [f64; 6], dq: [f64; 6], prof: Profile, time: f64, a: f64, v: f64 },
-    Linear { x0: Isometry3<f64>, x1: Isometry3<f64>, prof: Profile, time: f64, a: f64, v: f64 },
-    Servo { target: [f64; 6], track: f64 },
-    Speed { qd: [f64; 6], a: f64 },
-    Stop { qd0: [f64; 6], duration: f64, time: f64 },
+    Joint {
+        q0: [f64; 6],
+        dq: [f64; 6],
+        prof: Profile,
+        time: f64,
+        a: f64,
+        v: f64,
+    },
+    Linear {
+        x0: Isometry3<f64>,
+        x1: Isometry3<f64>,
+        prof: Profile,
+        time: f64,
+        a: f64,
+        v: f64,
+    },
+    Servo {
+        target: [f64; 6],
+        track: f64,
+    },
+    Speed {
+        qd: [f64; 6],
+        a: f64,
+    },
+    Stop {
+        qd0: [f64; 6],
+        duration: f64,
+        time: f64,
+    },
 }
 
 /// The controller.
@@ -114,9 +141,16 @@ fn vec6(v: &Value, what: &str) -> Result<[f64; 6], String> {
 }
 
 impl Controller {
-    pub fn new(cfg: ControllerConfig, kin: Box<dyn ArmKinematics>, monitor: Option<Box<dyn ContactMonitor>>) -> Self {
+    pub fn new(
+        cfg: ControllerConfig,
+        kin: Box<dyn ArmKinematics>,
+        monitor: Option<Box<dyn ContactMonitor>>,
+    ) -> Self {
         let limits = kin.limits();
-        let mut st = RobotState { robot_mode: cfg.start_mode, ..Default::default() };
+        let mut st = RobotState {
+            robot_mode: cfg.start_mode,
+            ..Default::default()
+        };
         st.actual_q = cfg.initial_q;
         st.target_q = cfg.initial_q;
         let mut c = Controller {
@@ -156,7 +190,12 @@ impl Controller {
         if self.messages.len() >= 256 {
             self.messages.pop_front();
         }
-        self.messages.push_back(TextMsg { timestamp: self.st.timestamp, level, source: source.into(), message });
+        self.messages.push_back(TextMsg {
+            timestamp: self.st.timestamp,
+            level,
+            source: source.into(),
+            message,
+        });
         self.message_count += 1;
     }
 
@@ -212,7 +251,10 @@ impl Controller {
 
     fn start_program(&mut self, interp: Interpreter) -> Result<(), String> {
         if self.st.safety_mode != safety_mode::NORMAL {
-            let m = format!("cannot start program: safety mode is {}", safety_mode::name(self.st.safety_mode));
+            let m = format!(
+                "cannot start program: safety mode is {}",
+                safety_mode::name(self.st.safety_mode)
+            );
             self.log(1, "URControl", m.clone());
             return Err(m);
         }
@@ -224,7 +266,10 @@ impl Controller {
                 self.start_when_running = true;
             }
             m => {
-                let msg = format!("cannot start program: robot mode is {}", robot_mode::name(m));
+                let msg = format!(
+                    "cannot start program: robot mode is {}",
+                    robot_mode::name(m)
+                );
                 self.log(1, "URControl", msg.clone());
                 return Err(msg);
             }
@@ -232,7 +277,11 @@ impl Controller {
         self.stop_program_inner();
         self.program_name = interp.name().to_string();
         self.program = Some(interp);
-        self.st.runtime_state = if self.start_when_running { runtime_state::PAUSED } else { runtime_state::PLAYING };
+        self.st.runtime_state = if self.start_when_running {
+            runtime_state::PAUSED
+        } else {
+            runtime_state::PLAYING
+        };
         Ok(())
     }
 
@@ -260,7 +309,8 @@ impl Controller {
         match self.st.robot_mode {
             robot_mode::POWER_OFF => {
                 self.st.robot_mode = robot_mode::POWER_ON;
-                self.pending_mode = Some((robot_mode::IDLE, self.st.cycle + self.transition_cycles()));
+                self.pending_mode =
+                    Some((robot_mode::IDLE, self.st.cycle + self.transition_cycles()));
                 true
             }
             robot_mode::POWER_ON | robot_mode::IDLE | robot_mode::RUNNING => true,
@@ -277,12 +327,18 @@ impl Controller {
     pub fn brake_release(&mut self) -> bool {
         match self.st.robot_mode {
             robot_mode::IDLE => {
-                self.pending_mode = Some((robot_mode::RUNNING, self.st.cycle + self.transition_cycles()));
+                self.pending_mode = Some((
+                    robot_mode::RUNNING,
+                    self.st.cycle + self.transition_cycles(),
+                ));
                 true
             }
             robot_mode::POWER_ON => {
                 // finish powering on first, then release
-                self.pending_mode = Some((robot_mode::RUNNING, self.st.cycle + 2 * self.transition_cycles()));
+                self.pending_mode = Some((
+                    robot_mode::RUNNING,
+                    self.st.cycle + 2 * self.transition_cycles(),
+                ));
                 true
             }
             robot_mode::RUNNING => true,
@@ -310,7 +366,9 @@ impl Controller {
         if self.program.is_some() && self.st.runtime_state == runtime_state::PLAYING {
             return true;
         }
-        let Some((path, src)) = self.loaded.clone() else { return false };
+        let Some((path, src)) = self.loaded.clone() else {
+            return false;
+        };
         let Ok(p) = parse(&src) else {
             self.log(1, "URControl", format!("cannot play {path}: compile error"));
             return false;
@@ -352,8 +410,13 @@ impl Controller {
         if !path.is_file() {
             return Err(format!("File not found: {file}"));
         }
-        let script = if path.extension().is_some_and(|e| e == "urp") { path.with_extension("script") } else { path.clone() };
-        let src = std::fs::read_to_string(&script).map_err(|_| format!("Error while loading program: {file}"))?;
+        let script = if path.extension().is_some_and(|e| e == "urp") {
+            path.with_extension("script")
+        } else {
+            path.clone()
+        };
+        let src = std::fs::read_to_string(&script)
+            .map_err(|_| format!("Error while loading program: {file}"))?;
         if parse(&src).is_err() {
             return Err(format!("Error while loading program: {file}"));
         }
@@ -404,11 +467,15 @@ impl Controller {
                         self.st.runtime_state = runtime_state::PLAYING;
                     }
                 }
-            } else if m == robot_mode::RUNNING && self.st.robot_mode == robot_mode::POWER_ON && self.st.cycle + self.transition_cycles() >= at {
+            } else if m == robot_mode::RUNNING
+                && self.st.robot_mode == robot_mode::POWER_ON
+                && self.st.cycle + self.transition_cycles() >= at
+            {
                 self.st.robot_mode = robot_mode::IDLE;
             }
         }
-        let can_move = self.st.robot_mode == robot_mode::RUNNING && self.st.safety_mode == safety_mode::NORMAL;
+        let can_move =
+            self.st.robot_mode == robot_mode::RUNNING && self.st.safety_mode == safety_mode::NORMAL;
         if can_move && self.st.runtime_state == runtime_state::PLAYING {
             if let Some(mut p) = self.program.take() {
                 let status = p.tick(self).clone();
@@ -506,7 +573,14 @@ impl Controller {
             }
         }
         let prof = Profile::new(dmax, v.min(vlim), a.min(alim), t);
-        self.motion = Motion::Joint { q0, dq, prof, time: 0.0, a, v };
+        self.motion = Motion::Joint {
+            q0,
+            dq,
+            prof,
+            time: 0.0,
+            a,
+            v,
+        };
         self.motion_running = true;
     }
 
@@ -514,8 +588,19 @@ impl Controller {
         let lin = (x1.translation.vector - x0.translation.vector).norm();
         let ang = (x1.rotation * x0.rotation.inverse()).angle();
         // translation sets the timing; a pure reorientation uses v, a as rad/s, rad/s²
-        let prof = if lin > 1e-6 { Profile::new(lin, v, a, t) } else { Profile::new(ang, v, a, t) };
-        self.motion = Motion::Linear { x0, x1, prof, time: 0.0, a, v };
+        let prof = if lin > 1e-6 {
+            Profile::new(lin, v, a, t)
+        } else {
+            Profile::new(ang, v, a, t)
+        };
+        self.motion = Motion::Linear {
+            x0,
+            x1,
+            prof,
+            time: 0.0,
+            a,
+            v,
+        };
         self.motion_running = true;
     }
 
@@ -533,7 +618,13 @@ impl Controller {
         let mut qdd = [0.0; 6];
         match self.motion {
             Motion::Idle => {}
-            Motion::Joint { q0, dq, prof, ref mut time, .. } => {
+            Motion::Joint {
+                q0,
+                dq,
+                prof,
+                ref mut time,
+                ..
+            } => {
                 *time += DT * scale;
                 let (s, sd, sdd) = prof.at(*time);
                 for k in 0..6 {
@@ -550,7 +641,13 @@ impl Controller {
                     self.finish_motion();
                 }
             }
-            Motion::Linear { x0, x1, prof, ref mut time, .. } => {
+            Motion::Linear {
+                x0,
+                x1,
+                prof,
+                ref mut time,
+                ..
+            } => {
                 let mut dt = DT * scale;
                 let mut sol = None;
                 for _ in 0..3 {
@@ -604,7 +701,11 @@ impl Controller {
                     // never overshoot the target within one cycle
                     let step = v * DT;
                     let err = target[k] - q[k];
-                    let step = if err.abs() < step.abs() && err.signum() == step.signum() { err } else { step };
+                    let step = if err.abs() < step.abs() && err.signum() == step.signum() {
+                        err
+                    } else {
+                        step
+                    };
                     qn[k] = q[k] + step;
                     qd[k] = step / DT;
                     qdd[k] = (qd[k] - vprev) / DT;
@@ -613,16 +714,25 @@ impl Controller {
             Motion::Speed { qd: target, a } => {
                 for k in 0..6 {
                     let vprev = self.st.actual_qd[k];
-                    let goal = (target[k] * scale).clamp(-self.cfg.joint_max_speed[k], self.cfg.joint_max_speed[k]);
+                    let goal = (target[k] * scale)
+                        .clamp(-self.cfg.joint_max_speed[k], self.cfg.joint_max_speed[k]);
                     let v = goal.clamp(vprev - a * DT, vprev + a * DT);
                     qn[k] = q[k] + v * DT;
                     qd[k] = v;
                     qdd[k] = (v - vprev) / DT;
                 }
             }
-            Motion::Stop { qd0, duration, ref mut time } => {
+            Motion::Stop {
+                qd0,
+                duration,
+                ref mut time,
+            } => {
                 *time += DT;
-                let f = if duration > 0.0 { (1.0 - *time / duration).max(0.0) } else { 0.0 };
+                let f = if duration > 0.0 {
+                    (1.0 - *time / duration).max(0.0)
+                } else {
+                    0.0
+                };
                 for k in 0..6 {
                     qd[k] = qd0[k] * f;
                     qn[k] = q[k] + qd[k] * DT;
@@ -638,7 +748,14 @@ impl Controller {
             let (lo, hi) = self.limits[k];
             if !(qn[k] >= lo - 1e-9 && qn[k] <= hi + 1e-9) {
                 self.st.safety_mode = safety_mode::FAULT;
-                self.log(0, "Safety", format!("joint limit violation: joint {} at {:.4} rad is outside [{:.4}, {:.4}]", k, qn[k], lo, hi));
+                self.log(
+                    0,
+                    "Safety",
+                    format!(
+                        "joint limit violation: joint {} at {:.4} rad is outside [{:.4}, {:.4}]",
+                        k, qn[k], lo, hi
+                    ),
+                );
                 self.abort_and_stop_program();
                 return;
             }
@@ -679,8 +796,19 @@ impl Controller {
             self.st.runtime_state = runtime_state::PAUSED;
         }
         let desc: Vec<String> = pairs.iter().map(|(a, b)| format!("{a}-{b}")).collect();
-        self.log(1, "Safety", format!("PROTECTIVE STOP: collision detected between {}", desc.join(", ")));
-        self.contact_log.push(ContactEvent { timestamp: self.st.timestamp, q: self.st.actual_q, pairs });
+        self.log(
+            1,
+            "Safety",
+            format!(
+                "PROTECTIVE STOP: collision detected between {}",
+                desc.join(", ")
+            ),
+        );
+        self.contact_log.push(ContactEvent {
+            timestamp: self.st.timestamp,
+            q: self.st.actual_q,
+            pairs,
+        });
     }
 
     fn claim_motion(&mut self, thread: usize) -> Result<u64, String> {
@@ -701,7 +829,9 @@ impl Controller {
         match v {
             Value::Pose(p) => {
                 let flange = pose_to_iso(p) * self.tcp.inverse();
-                self.kin.ik_near(&flange, &self.st.target_q).ok_or_else(|| "inverse kinematics failed: pose not reachable".to_string())
+                self.kin
+                    .ik_near(&flange, &self.st.target_q)
+                    .ok_or_else(|| "inverse kinematics failed: pose not reachable".to_string())
             }
             v => vec6(v, "joint positions"),
         }
@@ -710,18 +840,31 @@ impl Controller {
     fn register_index(v: &Option<Value>, n: usize, what: &str) -> Result<usize, String> {
         let i = v.as_ref().map(|v| v.as_i64()).transpose()?.unwrap_or(-1);
         if i < 0 || i as usize >= n {
-            return Err(format!("{what}: register index {i} out of range 0..{}", n - 1));
+            return Err(format!(
+                "{what}: register index {i} out of range 0..{}",
+                n - 1
+            ));
         }
         Ok(i as usize)
     }
 
-    fn digital_out(&mut self, base: u32, count: u32, args: &[(Option<String>, Value)], f: &str) -> Result<Option<Outcome>, String> {
+    fn digital_out(
+        &mut self,
+        base: u32,
+        count: u32,
+        args: &[(Option<String>, Value)],
+        f: &str,
+    ) -> Result<Option<Outcome>, String> {
         let a = bind(f, &["n", "b"], 2, args)?;
         let n = a[0].as_ref().map(|v| v.as_i64()).transpose()?.unwrap_or(-1);
         if n < 0 || n >= count as i64 {
             return Err(format!("{f}: output {n} out of range 0..{}", count - 1));
         }
-        let b = a[1].as_ref().map(|v| v.truthy()).transpose()?.unwrap_or(false);
+        let b = a[1]
+            .as_ref()
+            .map(|v| v.truthy())
+            .transpose()?
+            .unwrap_or(false);
         let bit = 1u64 << (base + n as u32);
         if b {
             self.st.digital_outputs |= bit;
@@ -733,35 +876,62 @@ impl Controller {
 }
 
 fn opt_f(v: &Option<Value>, default: f64) -> Result<f64, String> {
-    v.as_ref().map(|v| v.as_f64()).transpose().map(|x| x.unwrap_or(default))
+    v.as_ref()
+        .map(|v| v.as_f64())
+        .transpose()
+        .map(|x| x.unwrap_or(default))
 }
 
 impl Host for Controller {
-    fn call(&mut self, thread: usize, name: &str, args: &[(Option<String>, Value)], _line: u32) -> Result<Option<Outcome>, String> {
+    fn call(
+        &mut self,
+        thread: usize,
+        name: &str,
+        args: &[(Option<String>, Value)],
+        _line: u32,
+    ) -> Result<Option<Outcome>, String> {
         let val = |v: Value| Ok(Some(Outcome::Value(v)));
         match name {
             "movej" => {
                 let a = bind(name, &["q", "a", "v", "t", "r"], 1, args)?;
                 let goal = self.joint_goal(a[0].as_ref().expect("bound"))?;
                 let id = self.claim_motion(thread)?;
-                self.plan_joint(goal, opt_f(&a[1], 1.4)?, opt_f(&a[2], 1.05)?, opt_f(&a[3], 0.0)?);
+                self.plan_joint(
+                    goal,
+                    opt_f(&a[1], 1.4)?,
+                    opt_f(&a[2], 1.05)?,
+                    opt_f(&a[3], 0.0)?,
+                );
                 Ok(Some(Outcome::Block(Wait::Motion(id))))
             }
             "movel" | "movep" => {
-                let params: &[&str] = if name == "movel" { &["pose", "a", "v", "t", "r"] } else { &["pose", "a", "v", "r"] };
+                let params: &[&str] = if name == "movel" {
+                    &["pose", "a", "v", "t", "r"]
+                } else {
+                    &["pose", "a", "v", "r"]
+                };
                 let a = bind(name, params, 1, args)?;
                 let target = match a[0].as_ref().expect("bound") {
                     Value::Pose(p) => pose_to_iso(p),
                     v => self.kin.fk(&vec6(v, name)?) * self.tcp,
                 };
-                let t = if name == "movel" { opt_f(&a[3], 0.0)? } else { 0.0 };
+                let t = if name == "movel" {
+                    opt_f(&a[3], 0.0)?
+                } else {
+                    0.0
+                };
                 let id = self.claim_motion(thread)?;
                 let x0 = self.kin.fk(&self.st.actual_q) * self.tcp;
                 self.plan_linear(x0, target, opt_f(&a[1], 1.2)?, opt_f(&a[2], 0.25)?, t);
                 Ok(Some(Outcome::Block(Wait::Motion(id))))
             }
             "servoj" => {
-                let a = bind(name, &["q", "a", "v", "t", "lookahead_time", "gain"], 1, args)?;
+                let a = bind(
+                    name,
+                    &["q", "a", "v", "t", "lookahead_time", "gain"],
+                    1,
+                    args,
+                )?;
                 let target = vec6(a[0].as_ref().expect("bound"), name)?;
                 let t = opt_f(&a[3], DT)?;
                 let look = opt_f(&a[4], 0.1)?;
@@ -801,9 +971,17 @@ impl Host for Controller {
                 let duration = if name == "stopj" {
                     qd0.iter().fold(0.0f64, |m, v| m.max(v.abs())) / acc
                 } else {
-                    (self.st.actual_tcp_speed[0].powi(2) + self.st.actual_tcp_speed[1].powi(2) + self.st.actual_tcp_speed[2].powi(2)).sqrt() / acc
+                    (self.st.actual_tcp_speed[0].powi(2)
+                        + self.st.actual_tcp_speed[1].powi(2)
+                        + self.st.actual_tcp_speed[2].powi(2))
+                    .sqrt()
+                        / acc
                 };
-                self.motion = Motion::Stop { qd0, duration, time: 0.0 };
+                self.motion = Motion::Stop {
+                    qd0,
+                    duration,
+                    time: 0.0,
+                };
                 self.motion_running = true;
                 Ok(Some(Outcome::Block(Wait::Motion(id))))
             }
@@ -817,9 +995,15 @@ impl Host for Controller {
                 let cycles = (t / DT).round().max(1.0) as u64;
                 Ok(Some(Outcome::Block(Wait::Cycle(self.st.cycle + cycles))))
             }
-            "get_actual_joint_positions" | "get_target_joint_positions" => val(Value::list6(&self.st.actual_q)),
-            "get_actual_joint_speeds" | "get_target_joint_speeds" => val(Value::list6(&self.st.actual_qd)),
-            "get_actual_tcp_pose" | "get_target_tcp_pose" => val(Value::Pose(self.st.actual_tcp_pose)),
+            "get_actual_joint_positions" | "get_target_joint_positions" => {
+                val(Value::list6(&self.st.actual_q))
+            }
+            "get_actual_joint_speeds" | "get_target_joint_speeds" => {
+                val(Value::list6(&self.st.actual_qd))
+            }
+            "get_actual_tcp_pose" | "get_target_tcp_pose" => {
+                val(Value::Pose(self.st.actual_tcp_pose))
+            }
             "get_forward_kin" => {
                 let a = bind(name, &["q", "tcp"], 0, args)?;
                 let q = match &a[0] {
@@ -833,41 +1017,70 @@ impl Host for Controller {
                 val(Value::Pose(iso_to_pose(&(self.kin.fk(&q) * tcp))))
             }
             "get_inverse_kin" => {
-                let a = bind(name, &["x", "qnear", "maxPositionError", "maxOrientationError", "tcp"], 1, args)?;
+                let a = bind(
+                    name,
+                    &[
+                        "x",
+                        "qnear",
+                        "maxPositionError",
+                        "maxOrientationError",
+                        "tcp",
+                    ],
+                    1,
+                    args,
+                )?;
                 let x = pose_to_iso(&a[0].as_ref().expect("bound").as_pose()?);
                 let seed = match &a[1] {
                     Some(v) => vec6(v, name)?,
                     None => self.st.actual_q,
                 };
-                let q = self.kin.ik_near(&(x * self.tcp.inverse()), &seed).ok_or("get_inverse_kin: no solution")?;
+                let q = self
+                    .kin
+                    .ik_near(&(x * self.tcp.inverse()), &seed)
+                    .ok_or("get_inverse_kin: no solution")?;
                 val(Value::list6(&q))
             }
-            "is_steady" => val(Value::Bool(self.st.actual_qd.iter().all(|v| v.abs() < 1e-9))),
+            "is_steady" => val(Value::Bool(
+                self.st.actual_qd.iter().all(|v| v.abs() < 1e-9),
+            )),
             "get_steptime" => val(Value::Float(DT)),
             "get_controller_temp" => val(Value::Float(35.0)),
             "read_input_integer_register" | "read_output_integer_register" => {
                 let a = bind(name, &["address"], 1, args)?;
                 let i = Self::register_index(&a[0], 48, name)?;
-                let r = if name.starts_with("read_input") { &self.st.input_int } else { &self.st.output_int };
+                let r = if name.starts_with("read_input") {
+                    &self.st.input_int
+                } else {
+                    &self.st.output_int
+                };
                 val(Value::Int(r[i] as i64))
             }
             "read_input_float_register" | "read_output_float_register" => {
                 let a = bind(name, &["address"], 1, args)?;
                 let i = Self::register_index(&a[0], 48, name)?;
-                let r = if name.starts_with("read_input") { &self.st.input_double } else { &self.st.output_double };
+                let r = if name.starts_with("read_input") {
+                    &self.st.input_double
+                } else {
+                    &self.st.output_double
+                };
                 val(Value::Float(r[i]))
             }
             "read_input_boolean_register" | "read_output_boolean_register" => {
                 let a = bind(name, &["address"], 1, args)?;
                 let i = Self::register_index(&a[0], 128, name)?;
-                let r = if name.starts_with("read_input") { self.st.input_bits } else { self.st.output_bits };
+                let r = if name.starts_with("read_input") {
+                    self.st.input_bits
+                } else {
+                    self.st.output_bits
+                };
                 val(Value::Bool(r >> i & 1 == 1))
             }
             "write_output_integer_register" => {
                 let a = bind(name, &["address", "value"], 2, args)?;
                 let i = Self::register_index(&a[0], 48, name)?;
                 let v = a[1].as_ref().expect("bound").as_i64()?;
-                self.st.output_int[i] = i32::try_from(v).map_err(|_| format!("{name}: {v} does not fit in a 32-bit integer"))?;
+                self.st.output_int[i] = i32::try_from(v)
+                    .map_err(|_| format!("{name}: {v} does not fit in a 32-bit integer"))?;
                 val(Value::None)
             }
             "write_output_float_register" => {
@@ -889,14 +1102,27 @@ impl Host for Controller {
             "set_standard_digital_out" | "set_digital_out" => self.digital_out(0, 8, args, name),
             "set_configurable_digital_out" => self.digital_out(8, 8, args, name),
             "set_tool_digital_out" => self.digital_out(16, 2, args, name),
-            "get_standard_digital_out" | "get_standard_digital_in" | "get_configurable_digital_in" | "get_tool_digital_in" => {
+            "get_standard_digital_out"
+            | "get_standard_digital_in"
+            | "get_configurable_digital_in"
+            | "get_tool_digital_in" => {
                 let a = bind(name, &["n"], 1, args)?;
                 let n = a[0].as_ref().expect("bound").as_i64()?;
-                let base = if name.contains("configurable") { 8 } else if name.contains("tool") { 16 } else { 0 };
+                let base = if name.contains("configurable") {
+                    8
+                } else if name.contains("tool") {
+                    16
+                } else {
+                    0
+                };
                 if !(0..8).contains(&n) {
                     return Err(format!("{name}: index {n} out of range"));
                 }
-                let bits = if name.contains("_out") { self.st.digital_outputs } else { self.st.digital_inputs };
+                let bits = if name.contains("_out") {
+                    self.st.digital_outputs
+                } else {
+                    self.st.digital_inputs
+                };
                 val(Value::Bool(bits >> (base + n) & 1 == 1))
             }
             "set_standard_analog_out" => {
@@ -925,13 +1151,22 @@ impl Host for Controller {
             }
             "textmsg" => {
                 let a = bind(name, &["s1", "s2"], 1, args)?;
-                let s = format!("{}{}", a[0].as_ref().expect("bound"), a[1].as_ref().map(|v| v.to_string()).unwrap_or_default());
+                let s = format!(
+                    "{}{}",
+                    a[0].as_ref().expect("bound"),
+                    a[1].as_ref().map(|v| v.to_string()).unwrap_or_default()
+                );
                 let src = self.program_name.clone();
                 self.log(3, &src, s);
                 val(Value::None)
             }
             "popup" => {
-                let a = bind(name, &["s", "title", "warning", "error", "blocking"], 1, args)?;
+                let a = bind(
+                    name,
+                    &["s", "title", "warning", "error", "blocking"],
+                    1,
+                    args,
+                )?;
                 let s = a[0].as_ref().expect("bound").to_string();
                 let level = if a[3].as_ref().is_some_and(|v| v.truthy().unwrap_or(false)) {
                     1
@@ -962,8 +1197,13 @@ impl Host for Controller {
             // a thread that ends keeps no motion running: a servo/speed command stops
             if matches!(self.motion, Motion::Servo { .. } | Motion::Speed { .. }) {
                 let qd0 = self.st.actual_qd;
-                let duration = qd0.iter().fold(0.0f64, |m, v| m.max(v.abs())) / self.cfg.joint_max_acc[0];
-                self.motion = Motion::Stop { qd0, duration, time: 0.0 };
+                let duration =
+                    qd0.iter().fold(0.0f64, |m, v| m.max(v.abs())) / self.cfg.joint_max_acc[0];
+                self.motion = Motion::Stop {
+                    qd0,
+                    duration,
+                    time: 0.0,
+                };
             }
             self.motion_owner = None;
         }

@@ -12,7 +12,15 @@ pub const VERSION: &str = "5.15.0.120394";
 fn needs_remote(cmd: &str) -> bool {
     matches!(
         cmd,
-        "power on" | "power off" | "brake release" | "play" | "pause" | "stop" | "unlock protective stop" | "restart safety" | "shutdown"
+        "power on"
+            | "power off"
+            | "brake release"
+            | "play"
+            | "pause"
+            | "stop"
+            | "unlock protective stop"
+            | "restart safety"
+            | "shutdown"
     ) || cmd.starts_with("load ")
 }
 
@@ -21,7 +29,10 @@ pub fn handle(c: &mut Controller, line: &str) -> (String, bool) {
     let cmd = line.trim();
     let lower = cmd.to_ascii_lowercase();
     if !c.cfg.remote_control && needs_remote(lower.as_str()) {
-        return (format!("Command is not allowed: the robot is in local control mode: {cmd}"), false);
+        return (
+            format!("Command is not allowed: the robot is in local control mode: {cmd}"),
+            false,
+        );
     }
     let arg = |prefix: &str| cmd[prefix.len()..].trim().to_string();
     let r = match lower.as_str() {
@@ -64,7 +75,10 @@ pub fn handle(c: &mut Controller, line: &str) -> (String, bool) {
                 "Failed to execute: pause".into()
             }
         }
-        "running" => format!("Program running: {}", c.st.runtime_state == runtime_state::PLAYING),
+        "running" => format!(
+            "Program running: {}",
+            c.st.runtime_state == runtime_state::PLAYING
+        ),
         "programstate" => {
             let s = match c.st.runtime_state {
                 runtime_state::PLAYING => "PLAYING",
@@ -107,7 +121,9 @@ pub fn handle(c: &mut Controller, line: &str) -> (String, bool) {
         "get operational mode" => c.operational_mode.clone().unwrap_or_else(|| "NONE".into()),
         "clear operational mode" => {
             let cur = c.operational_mode.take().unwrap_or_else(|| "NONE".into());
-            format!("No longer controlling the operational mode. Current operational mode: '{cur}'.")
+            format!(
+                "No longer controlling the operational mode. Current operational mode: '{cur}'."
+            )
         }
         "getuserrole" => c.user_role.clone(),
         "savelog" => "Log saved to disk".into(),

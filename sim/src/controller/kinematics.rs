@@ -24,7 +24,12 @@ impl ChainKinematics {
     /// `chain` must have 6 joints.
     pub fn new(chain: Chain) -> Result<Self, String> {
         if chain.dof() != 6 {
-            return Err(format!("the controller needs a 6-joint chain, '{}'→'{}' has {}", chain.base_name, chain.tip_name, chain.dof()));
+            return Err(format!(
+                "the controller needs a 6-joint chain, '{}'→'{}' has {}",
+                chain.base_name,
+                chain.tip_name,
+                chain.dof()
+            ));
         }
         let mut limits = [(f64::NEG_INFINITY, f64::INFINITY); 6];
         for (l, c) in limits.iter_mut().zip(&chain.limits) {
@@ -107,13 +112,25 @@ pub struct BoxContactMonitor {
 
 impl BoxContactMonitor {
     pub fn new(robot: Robot, radius: f64) -> Self {
-        BoxContactMonitor { robot, boxes: Vec::new(), radius }
+        BoxContactMonitor {
+            robot,
+            boxes: Vec::new(),
+            radius,
+        }
     }
 
     /// Adds a box by centre and full side lengths.
     pub fn with_box(mut self, name: &str, centre: [f64; 3], size: [f64; 3]) -> Self {
-        let lo = [centre[0] - size[0] / 2.0, centre[1] - size[1] / 2.0, centre[2] - size[2] / 2.0];
-        let hi = [centre[0] + size[0] / 2.0, centre[1] + size[1] / 2.0, centre[2] + size[2] / 2.0];
+        let lo = [
+            centre[0] - size[0] / 2.0,
+            centre[1] - size[1] / 2.0,
+            centre[2] - size[2] / 2.0,
+        ];
+        let hi = [
+            centre[0] + size[0] / 2.0,
+            centre[1] + size[1] / 2.0,
+            centre[2] + size[2] / 2.0,
+        ];
         self.boxes.push((name.to_string(), lo, hi));
         self
     }
@@ -132,7 +149,9 @@ impl BoxContactMonitor {
 
 impl ContactMonitor for BoxContactMonitor {
     fn contacts(&self, q: &[f64; 6]) -> Vec<(String, String)> {
-        let Ok(poses) = self.robot.link_poses(q) else { return Vec::new() };
+        let Ok(poses) = self.robot.link_poses(q) else {
+            return Vec::new();
+        };
         let mut out: Vec<(String, String)> = Vec::new();
         for (id, link) in self.robot.links.iter().enumerate() {
             let p = poses[id].translation.vector;

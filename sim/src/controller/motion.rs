@@ -18,7 +18,11 @@ impl Profile {
     pub fn new(dist: f64, v: f64, a: f64, t: f64) -> Profile {
         let dist = dist.abs();
         if dist < 1e-12 {
-            return Profile { duration: 0.0, t_acc: 0.0, v_peak: 0.0 };
+            return Profile {
+                duration: 0.0,
+                t_acc: 0.0,
+                v_peak: 0.0,
+            };
         }
         let (v, a) = (v.max(1e-9), a.max(1e-9));
         let (vp, ta, dur) = if t > 0.0 {
@@ -37,7 +41,11 @@ impl Profile {
         } else {
             (v, v / a, dist / v + v / a)
         };
-        Profile { duration: dur, t_acc: ta, v_peak: vp / dist }
+        Profile {
+            duration: dur,
+            t_acc: ta,
+            v_peak: vp / dist,
+        }
     }
 
     /// `(s, ds/dt, d²s/dt²)` at time `t`.
@@ -46,11 +54,19 @@ impl Profile {
             return (1.0, 0.0, 0.0);
         }
         let t = t.max(0.0);
-        let a = if self.t_acc > 0.0 { self.v_peak / self.t_acc } else { 0.0 };
+        let a = if self.t_acc > 0.0 {
+            self.v_peak / self.t_acc
+        } else {
+            0.0
+        };
         if t < self.t_acc {
             (0.5 * a * t * t, a * t, a)
         } else if t <= self.duration - self.t_acc {
-            (0.5 * a * self.t_acc * self.t_acc + self.v_peak * (t - self.t_acc), self.v_peak, 0.0)
+            (
+                0.5 * a * self.t_acc * self.t_acc + self.v_peak * (t - self.t_acc),
+                self.v_peak,
+                0.0,
+            )
         } else {
             let r = self.duration - t;
             (1.0 - 0.5 * a * r * r, a * r, -a)
@@ -64,7 +80,13 @@ mod tests {
 
     #[test]
     fn profile_reaches_one_and_respects_limits() {
-        for &(d, v, a, t) in &[(1.0, 1.0, 2.0, 0.0), (0.1, 1.0, 2.0, 0.0), (2.0, 0.5, 1.0, 0.0), (1.0, 1.0, 1.0, 5.0), (1.0, 1.0, 1.0, 0.5)] {
+        for &(d, v, a, t) in &[
+            (1.0, 1.0, 2.0, 0.0),
+            (0.1, 1.0, 2.0, 0.0),
+            (2.0, 0.5, 1.0, 0.0),
+            (1.0, 1.0, 1.0, 5.0),
+            (1.0, 1.0, 1.0, 0.5),
+        ] {
             let p = Profile::new(d, v, a, t);
             let (s, sd, _) = p.at(p.duration);
             assert_eq!((s, sd), (1.0, 0.0));

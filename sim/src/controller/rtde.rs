@@ -44,10 +44,22 @@ pub enum Out {
     PayloadCog,
     ScriptLine,
     /// general bit registers: word 0 = bits 0-31, 1 = 32-63 (output or input)
-    BitWord { input: bool, word: u8 },
-    Bit { input: bool, index: u8 },
-    Int { input: bool, index: u8 },
-    Double { input: bool, index: u8 },
+    BitWord {
+        input: bool,
+        word: u8,
+    },
+    Bit {
+        input: bool,
+        index: u8,
+    },
+    Int {
+        input: bool,
+        index: u8,
+    },
+    Double {
+        input: bool,
+        index: u8,
+    },
     /// A variable the emulator does not model: its zero value of the right type.
     Zero(VarType),
 }
@@ -97,23 +109,53 @@ pub fn resolve_output(name: &str) -> Option<(Out, VarType)> {
         "payload" => Payload,
         "payload_cog" => PayloadCog,
         "script_control_line" => ScriptLine,
-        "output_bit_registers0_to_31" => BitWord { input: false, word: 0 },
-        "output_bit_registers32_to_63" => BitWord { input: false, word: 1 },
-        "input_bit_registers0_to_31" => BitWord { input: true, word: 0 },
-        "input_bit_registers32_to_63" => BitWord { input: true, word: 1 },
+        "output_bit_registers0_to_31" => BitWord {
+            input: false,
+            word: 0,
+        },
+        "output_bit_registers32_to_63" => BitWord {
+            input: false,
+            word: 1,
+        },
+        "input_bit_registers0_to_31" => BitWord {
+            input: true,
+            word: 0,
+        },
+        "input_bit_registers32_to_63" => BitWord {
+            input: true,
+            word: 1,
+        },
         _ => {
             if let Some(i) = reg(name, "output_bit_register_") {
-                Bit { input: false, index: i }
+                Bit {
+                    input: false,
+                    index: i,
+                }
             } else if let Some(i) = reg(name, "input_bit_register_") {
-                Bit { input: true, index: i }
+                Bit {
+                    input: true,
+                    index: i,
+                }
             } else if let Some(i) = reg(name, "output_int_register_") {
-                Int { input: false, index: i }
+                Int {
+                    input: false,
+                    index: i,
+                }
             } else if let Some(i) = reg(name, "input_int_register_") {
-                Int { input: true, index: i }
+                Int {
+                    input: true,
+                    index: i,
+                }
             } else if let Some(i) = reg(name, "output_double_register_") {
-                Double { input: false, index: i }
+                Double {
+                    input: false,
+                    index: i,
+                }
             } else if let Some(i) = reg(name, "input_double_register_") {
-                Double { input: true, index: i }
+                Double {
+                    input: true,
+                    index: i,
+                }
             } else {
                 Zero(t)
             }
@@ -155,7 +197,11 @@ pub fn encode_output(o: Out, t: VarType, s: &RobotState, buf: &mut Vec<u8>) {
         SpeedScaling => RV::Double(s.speed_scaling),
         SpeedFraction => RV::Double(s.speed_slider),
         MainVoltage => RV::Double(48.0),
-        RobotVoltage => RV::Double(if s.robot_status_bits() & 1 == 1 { 48.0 } else { 0.0 }),
+        RobotVoltage => RV::Double(if s.robot_status_bits() & 1 == 1 {
+            48.0
+        } else {
+            0.0
+        }),
         RuntimeState => RV::Uint32(s.runtime_state),
         ElbowPosition => RV::Vector3d(s.elbow_position),
         RobotStatusBits => RV::Uint32(s.robot_status_bits()),
@@ -174,10 +220,16 @@ pub fn encode_output(o: Out, t: VarType, s: &RobotState, buf: &mut Vec<u8>) {
             let b = if input { s.input_bits } else { s.output_bits };
             RV::Bool(b >> index & 1 == 1)
         }
-        Int { input, index } => RV::Int32(if input { s.input_int[index as usize] } else { s.output_int[index as usize] }),
-        Double { input, index } => {
-            RV::Double(if input { s.input_double[index as usize] } else { s.output_double[index as usize] })
-        }
+        Int { input, index } => RV::Int32(if input {
+            s.input_int[index as usize]
+        } else {
+            s.output_int[index as usize]
+        }),
+        Double { input, index } => RV::Double(if input {
+            s.input_double[index as usize]
+        } else {
+            s.output_double[index as usize]
+        }),
         Zero(t) => RV::zero(t),
     };
     debug_assert_eq!(v.var_type(), t);
@@ -294,7 +346,8 @@ impl Inputs {
             (In::Analog(i), RV::Double(x)) => self.analog[i as usize] = x,
             (In::BitWord(w), RV::Uint32(x)) => {
                 let sh = 32 * w as u32;
-                self.input_bits = (self.input_bits & !((0xffff_ffffu128) << sh)) | ((x as u128) << sh);
+                self.input_bits =
+                    (self.input_bits & !((0xffff_ffffu128) << sh)) | ((x as u128) << sh);
             }
             (In::Bit(i), RV::Bool(b)) => {
                 if b {
@@ -308,7 +361,10 @@ impl Inputs {
             (In::ExternalFt, RV::Vector6d(x)) => self.external_ft = x,
             _ => {}
         }
-        if !matches!(f, In::Bit(_) | In::BitWord(_) | In::Int(_) | In::Double(_) | In::ExternalFt) {
+        if !matches!(
+            f,
+            In::Bit(_) | In::BitWord(_) | In::Int(_) | In::Double(_) | In::ExternalFt
+        ) {
             self.dirty = true;
         }
     }
@@ -325,7 +381,8 @@ impl Inputs {
             }
             for (k, base) in [(0usize, 0u32), (1, 8), (2, 16)] {
                 let m = (self.masks[k] as u64) << base;
-                s.digital_outputs = (s.digital_outputs & !m) | (((self.values[k] as u64) << base) & m);
+                s.digital_outputs =
+                    (s.digital_outputs & !m) | (((self.values[k] as u64) << base) & m);
             }
             for i in 0..2 {
                 if self.masks[3] >> i & 1 == 1 {

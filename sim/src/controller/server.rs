@@ -9,8 +9,8 @@ use super::state::RobotState;
 use drivers::ur::rtde::codec::{begin_data, finish_data};
 use drivers::ur::rtde::types::Value as RV;
 use drivers::ur::rtde::{
-    read_package, ClientPackage, ControllerVersion, MessageLevel, ProtocolVersion, RobotPackage, SetupField,
-    TextMessage, VarType,
+    read_package, ClientPackage, ControllerVersion, MessageLevel, ProtocolVersion, RobotPackage,
+    SetupField, TextMessage, VarType,
 };
 use std::collections::HashMap;
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
@@ -22,7 +22,12 @@ use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{oneshot, watch};
 
 /// The URControl version the RTDE server reports (e-Series, 5.x).
-pub const URCONTROL_VERSION: ControllerVersion = ControllerVersion { major: 5, minor: 15, bugfix: 0, build: 120394 };
+pub const URCONTROL_VERSION: ControllerVersion = ControllerVersion {
+    major: 5,
+    minor: 15,
+    bugfix: 0,
+    build: 120394,
+};
 
 /// Where the servers listen. Port 0 picks a free port (see [`EmulatorHandle`]).
 #[derive(Clone, Debug)]
@@ -50,7 +55,13 @@ impl Default for EmulatorConfig {
 impl EmulatorConfig {
     /// Every port 0 (ephemeral) on `bind`: for tests.
     pub fn ephemeral(bind: IpAddr) -> Self {
-        EmulatorConfig { bind, dashboard_port: 0, script_ports: vec![0, 0, 0], rtde_port: 0, ..Default::default() }
+        EmulatorConfig {
+            bind,
+            dashboard_port: 0,
+            script_ports: vec![0, 0, 0],
+            rtde_port: 0,
+            ..Default::default()
+        }
     }
 }
 
@@ -60,8 +71,13 @@ enum Cmd {
     Call(Box<dyn FnOnce(&mut Controller) + Send>),
 }
 
+/// Cycles of state kept for RTDE writers that wake up late (they send every package).
+const HISTORY: usize = 64;
+
 struct Shared {
     state: RobotState,
+    /// `history[cycle % HISTORY]`: the state published at that cycle.
+    history: Vec<RobotState>,
     inputs: Inputs,
     messages: Vec<(u64, TextMsg)>,
     contacts: Vec<ContactEvent>,
@@ -110,7 +126,11 @@ impl Emulator {
         let rtde = TcpListener::bind((cfg.bind, cfg.rtde_port)).await?;
         let shared = Arc::new(Mutex::new(Shared {
             state: RobotState::default(),
-            inputs: Inputs { slider: 1.0, ..Default::default() },
+            history: vec![RobotState::default(); HISTORY],
+            inputs: Inputs {
+                slider: 1.0,
+                ..Default::default()
+            },
             messages: Vec::new(),
             contacts: Vec::new(),
             owners: HashMap::new(),
@@ -120,10 +140,17 @@ impl Emulator {
         let stop = Arc::new(AtomicBool::new(false));
         let stats = Arc::new(Mutex::new(LoopStats::default()));
         let thread = {
-            let (shared, stop, stats, ccfg) = (shared.clone(), stop.clone(), stats.clone(), cfg.controller.clone());
+            let (shared, stop, stats, ccfg) = (
+                shared.clone(),
+                stop.clone(),
+                stats.clone(),
+                cfg.controller.clone(),
+            );
             std::thread::Builder::new()
                 .name("ur-emulator-500hz".into())
-                .spawn(move || control_loop(ccfg, kin, monitor, shared, cmd_rx, tick_tx, stop, stats))?
+                .spawn(move || {
+                    control_loop(ccfg, kin, monitor, shared, cmd_rx, tick_tx, stop, stats)
+                })?
         };
         // wait for the first published state
         let mut rx = tick_rx.clone();
@@ -182,12 +209,18 @@ impl EmulatorHandle {
 
     /// Every text message so far (script errors, textmsg, safety events), oldest first.
     pub fn messages(&self) -> Vec<TextMsg> {
-        self.shared.lock().map(|s| s.messages.iter().map(|(_, m)| m.clone()).collect()).unwrap_or_default()
+        self.shared
+            .lock()
+            .map(|s| s.messages.iter().map(|(_, m)| m.clone()).collect())
+            .unwrap_or_default()
     }
 
     /// Every protective stop caused by contact, with the contact pairs.
     pub fn contact_log(&self) -> Vec<ContactEvent> {
-        self.shared.lock().map(|s| s.contacts.clone()).unwrap_or_default()
+        self.shared
+            .lock()
+            .map(|s| s.contacts.clone())
+            .unwrap_or_default()
     }
 
     /// Submits URScript as if sent to a script port.
@@ -274,6 +307,7 @@ fn control_loop(
         c.step();
         if let Ok(mut s) = shared.lock() {
             s.state = c.st;
+            s.history[(c.st.cycle as usize) % HISTORY] = c.st;
             if c.message_count != seen_msgs {
                 let new = (c.message_count - seen_msgs).min(c.messages.len() as u64) as usize;
                 let skip = c.messages.len() - new;
@@ -284,7 +318,8 @@ fn control_loop(
                 seen_msgs = c.message_count;
             }
             if c.contact_log.len() != seen_contacts {
-                s.contacts.extend_from_slice(&c.contact_log[seen_contacts..]);
+                s.contacts
+                    .extend_from_slice(&c.contact_log[seen_contacts..]);
                 seen_contacts = c.contact_log.len();
             }
         }
@@ -294,10 +329,11 @@ fn control_loop(
         let len = busy.len();
         busy[(n as usize) % len] = used;
         n = n.wrapping_add(1);
-        if n % 500 == 0 {
+        if n.is_multiple_of(500) {
             if let Ok(mut st) = stats.lock() {
                 st.busy.clear();
-                st.busy.extend_from_slice(&busy[..(n as usize).min(busy.len())]);
+                st.busy
+                    .extend_from_slice(&busy[..(n as usize).min(busy.len())]);
                 st.late_cycles = late;
             }
         }
@@ -314,7 +350,10 @@ fn control_loop(
 
 async fn dashboard_conn(sock: TcpStream, cmd: mpsc::Sender<Cmd>) {
     let (r, mut w) = sock.into_split();
-    if w.write_all(format!("{}\n", dashboard::GREETING).as_bytes()).await.is_err() {
+    if w.write_all(format!("{}\n", dashboard::GREETING).as_bytes())
+        .await
+        .is_err()
+    {
         return;
     }
     let mut lines = BufReader::new(r).lines();
@@ -363,7 +402,12 @@ struct OutRecipe {
     frequency: f64,
 }
 
-async fn rtde_conn(sock: TcpStream, conn_id: u64, shared: Arc<Mutex<Shared>>, mut tick: watch::Receiver<u64>) {
+async fn rtde_conn(
+    sock: TcpStream,
+    conn_id: u64,
+    shared: Arc<Mutex<Shared>>,
+    mut tick: watch::Receiver<u64>,
+) {
     let (mut r, mut w) = sock.into_split();
     let (in_tx, mut in_rx) = tokio::sync::mpsc::channel::<(u8, Vec<u8>)>(64);
     // reader task: decodes client packages, forwards them
@@ -386,6 +430,7 @@ async fn rtde_conn(sock: TcpStream, conn_id: u64, shared: Arc<Mutex<Shared>>, mu
     let mut next_in_id = 1u8;
     let mut streaming = false;
     let mut wbuf: Vec<u8> = Vec::with_capacity(4096);
+    let mut wall: Vec<u8> = Vec::with_capacity(16384);
     let mut last_msg = shared.lock().map(|s| s.messages.len()).unwrap_or(0);
     let mut last_sent_cycle = 0u64;
     let mut acc = 0.0f64;
@@ -467,7 +512,8 @@ async fn rtde_conn(sock: TcpStream, conn_id: u64, shared: Arc<Mutex<Shared>>, mu
                     }
                     ClientPackage::Start => {
                         streaming = out.is_some();
-                        acc = 0.0;
+                        acc = 1.0 - 1e-9;
+                        last_sent_cycle = *tick.borrow();
                         Some(RobotPackage::Start(streaming))
                     }
                     ClientPackage::Pause => {
@@ -527,24 +573,34 @@ async fn rtde_conn(sock: TcpStream, conn_id: u64, shared: Arc<Mutex<Shared>>, mu
                 if !streaming {
                     continue;
                 }
-                // decimate the 500 Hz cycle to the recipe frequency; skipped cycles (late
-                // wake-ups) are dropped, only the newest state is sent
-                let cycles = cycle.saturating_sub(last_sent_cycle).max(1);
+                // decimate the 500 Hz cycle to the recipe frequency; a late wake-up sends
+                // the missed packages from the state history (older than HISTORY: skipped)
+                let from = last_sent_cycle.max(cycle.saturating_sub(HISTORY as u64 - 1)) + 1;
                 last_sent_cycle = cycle;
-                acc += rec.frequency * DT * cycles as f64;
-                if acc + 1e-9 < 1.0 {
-                    continue;
+                wall.clear();
+                {
+                    let Ok(s) = shared.lock() else { break 'conn };
+                    for c in from..=cycle {
+                        acc += rec.frequency * DT;
+                        if acc + 1e-9 < 1.0 {
+                            continue;
+                        }
+                        acc -= 1.0;
+                        let st = &s.history[(c as usize) % HISTORY];
+                        if st.cycle != c {
+                            continue;
+                        }
+                        begin_data(&mut wbuf, if version == ProtocolVersion::V2 { Some(rec.id) } else { None });
+                        for (o, ty) in &rec.fields {
+                            encode_output(*o, *ty, st, &mut wbuf);
+                        }
+                        if finish_data(&mut wbuf).is_err() {
+                            break;
+                        }
+                        wall.extend_from_slice(&wbuf);
+                    }
                 }
-                acc = (acc - 1.0).min(1.0);
-                let st = match shared.lock() {
-                    Ok(s) => s.state,
-                    Err(_) => break 'conn,
-                };
-                begin_data(&mut wbuf, if version == ProtocolVersion::V2 { Some(rec.id) } else { None });
-                for (o, ty) in &rec.fields {
-                    encode_output(*o, *ty, &st, &mut wbuf);
-                }
-                if finish_data(&mut wbuf).is_err() || w.write_all(&wbuf).await.is_err() {
+                if !wall.is_empty() && w.write_all(&wall).await.is_err() {
                     break 'conn;
                 }
             }

@@ -46,7 +46,10 @@ pub enum Expr {
     Index(Box<Expr>, Box<Expr>),
     Unary(UnOp, Box<Expr>),
     Binary(BinOp, Box<Expr>, Box<Expr>),
-    Call { name: String, args: Vec<Arg> },
+    Call {
+        name: String,
+        args: Vec<Arg>,
+    },
     /// `run thread_name()`: starts a thread, evaluates to its handle.
     Run(String),
 }
@@ -88,13 +91,28 @@ pub struct Stmt {
 #[derive(Clone, Debug, PartialEq)]
 pub enum StmtKind {
     Expr(Expr),
-    Assign { target: Target, value: Expr },
+    Assign {
+        target: Target,
+        value: Expr,
+    },
     /// `global x` or `global x = expr`
-    Global { name: String, value: Option<Expr> },
+    Global {
+        name: String,
+        value: Option<Expr>,
+    },
     /// `local x = expr`
-    Local { name: String, value: Expr },
-    If { branches: Vec<(Expr, Block)>, otherwise: Option<Block> },
-    While { cond: Expr, body: Block },
+    Local {
+        name: String,
+        value: Expr,
+    },
+    If {
+        branches: Vec<(Expr, Block)>,
+        otherwise: Option<Block>,
+    },
+    While {
+        cond: Expr,
+        body: Block,
+    },
     Return(Option<Expr>),
     Break,
     Continue,

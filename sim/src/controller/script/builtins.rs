@@ -14,7 +14,14 @@ pub fn pose_to_iso(p: &[f64; 6]) -> Isometry3<f64> {
 /// Isometry to a URScript pose (rotation vector with angle in [0, π]).
 pub fn iso_to_pose(t: &Isometry3<f64>) -> [f64; 6] {
     let r = t.rotation.scaled_axis();
-    [t.translation.x, t.translation.y, t.translation.z, r.x, r.y, r.z]
+    [
+        t.translation.x,
+        t.translation.y,
+        t.translation.z,
+        r.x,
+        r.y,
+        r.z,
+    ]
 }
 
 /// Binds positional and keyword arguments to `params`; `required` leading params must be given.
@@ -30,7 +37,11 @@ pub fn bind(
         let idx = match name {
             None => {
                 if pos >= params.len() {
-                    return Err(format!("{func}() takes at most {} arguments, got {}", params.len(), args.len()));
+                    return Err(format!(
+                        "{func}() takes at most {} arguments, got {}",
+                        params.len(),
+                        args.len()
+                    ));
                 }
                 pos += 1;
                 pos - 1
@@ -116,17 +127,29 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
                     if let Ok(i) = t.parse::<i64>() {
                         Value::Int(i)
                     } else {
-                        Value::Float(t.parse::<f64>().map_err(|_| format!("to_num: '{s}' is not a number"))?)
+                        Value::Float(
+                            t.parse::<f64>()
+                                .map_err(|_| format!("to_num: '{s}' is not a number"))?,
+                        )
                     }
                 }
                 Some(v) => Value::Float(v.as_f64()?),
                 None => Value::None,
             }
         }
-        "to_str" => Value::Str(bind(name, &["val"], 1, args)?[0].as_ref().map(|v| v.to_string()).unwrap_or_default()),
+        "to_str" => Value::Str(
+            bind(name, &["val"], 1, args)?[0]
+                .as_ref()
+                .map(|v| v.to_string())
+                .unwrap_or_default(),
+        ),
         "str_cat" => {
             let a = bind(name, &["op1", "op2"], 2, args)?;
-            Value::Str(format!("{}{}", a[0].as_ref().unwrap_or(&Value::None), a[1].as_ref().unwrap_or(&Value::None)))
+            Value::Str(format!(
+                "{}{}",
+                a[0].as_ref().unwrap_or(&Value::None),
+                a[1].as_ref().unwrap_or(&Value::None)
+            ))
         }
         "str_len" => match &bind(name, &["str"], 1, args)?[0] {
             Some(Value::Str(s)) => Value::Int(s.chars().count() as i64),
@@ -152,7 +175,10 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
         },
         "max" | "min" => {
             let a = bind(name, &["a", "b"], 2, args)?;
-            let (x, y) = (a[0].clone().unwrap_or(Value::None), a[1].clone().unwrap_or(Value::None));
+            let (x, y) = (
+                a[0].clone().unwrap_or(Value::None),
+                a[1].clone().unwrap_or(Value::None),
+            );
             let (fx, fy) = (x.as_f64()?, y.as_f64()?);
             let pick_x = if name == "max" { fx >= fy } else { fx <= fy };
             if pick_x {
@@ -163,20 +189,40 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
         }
         "pose_trans" => {
             let a = bind(name, &["p_from", "p_from_to"], 2, args)?;
-            let p1 = a[0].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
-            let p2 = a[1].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
+            let p1 = a[0]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
+            let p2 = a[1]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
             Value::Pose(iso_to_pose(&(pose_to_iso(&p1) * pose_to_iso(&p2))))
         }
         "pose_inv" => {
             let a = bind(name, &["p_from"], 1, args)?;
-            let p = a[0].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
+            let p = a[0]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
             Value::Pose(iso_to_pose(&pose_to_iso(&p).inverse()))
         }
         "pose_add" => {
             // translation added, rotation composed: R = R1 · R2 (URScript manual)
             let a = bind(name, &["p_1", "p_2"], 2, args)?;
-            let p1 = a[0].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
-            let p2 = a[1].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
+            let p1 = a[0]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
+            let p2 = a[1]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
             let (t1, t2) = (pose_to_iso(&p1), pose_to_iso(&p2));
             let iso = Isometry3::from_parts(
                 Translation3::from(t1.translation.vector + t2.translation.vector),
@@ -186,8 +232,16 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
         }
         "pose_sub" => {
             let a = bind(name, &["p_to", "p_from"], 2, args)?;
-            let p1 = a[0].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
-            let p2 = a[1].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
+            let p1 = a[0]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
+            let p2 = a[1]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
             let (t1, t2) = (pose_to_iso(&p1), pose_to_iso(&p2));
             let iso = Isometry3::from_parts(
                 Translation3::from(t1.translation.vector - t2.translation.vector),
@@ -197,21 +251,45 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
         }
         "pose_dist" => {
             let a = bind(name, &["p_from", "p_to"], 2, args)?;
-            let p1 = a[0].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
-            let p2 = a[1].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
+            let p1 = a[0]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
+            let p2 = a[1]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
             let d: f64 = (0..6).map(|i| (p1[i] - p2[i]).powi(2)).sum::<f64>().sqrt();
             Value::Float(d)
         }
         "point_dist" => {
             let a = bind(name, &["p_from", "p_to"], 2, args)?;
-            let p1 = a[0].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
-            let p2 = a[1].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
+            let p1 = a[0]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
+            let p2 = a[1]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
             Value::Float((0..3).map(|i| (p1[i] - p2[i]).powi(2)).sum::<f64>().sqrt())
         }
         "interpolate_pose" => {
             let a = bind(name, &["p_from", "p_to", "alpha"], 3, args)?;
-            let p1 = a[0].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
-            let p2 = a[1].as_ref().map(|v| v.as_pose()).transpose()?.unwrap_or_default();
+            let p1 = a[0]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
+            let p2 = a[1]
+                .as_ref()
+                .map(|v| v.as_pose())
+                .transpose()?
+                .unwrap_or_default();
             let s = num(&a, 2, 0.0)?;
             let (t1, t2) = (pose_to_iso(&p1), pose_to_iso(&p2));
             Value::Pose(iso_to_pose(&t1.lerp_slerp(&t2, s)))
@@ -221,12 +299,17 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
             let v = list3(a[0].as_ref())?;
             let q = UnitQuaternion::from_euler_angles(v[0], v[1], v[2]);
             let r = q.scaled_axis();
-            Value::List(vec![Value::Float(r.x), Value::Float(r.y), Value::Float(r.z)])
+            Value::List(vec![
+                Value::Float(r.x),
+                Value::Float(r.y),
+                Value::Float(r.z),
+            ])
         }
         "rotvec2rpy" => {
             let a = bind(name, &["rotation_vector"], 1, args)?;
             let v = list3(a[0].as_ref())?;
-            let (r, p, y) = UnitQuaternion::from_scaled_axis(Vector3::new(v[0], v[1], v[2])).euler_angles();
+            let (r, p, y) =
+                UnitQuaternion::from_scaled_axis(Vector3::new(v[0], v[1], v[2])).euler_angles();
             Value::List(vec![Value::Float(r), Value::Float(p), Value::Float(y)])
         }
         _ => return Ok(None),
@@ -236,7 +319,9 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
 
 fn list3(v: Option<&Value>) -> Result<[f64; 3], String> {
     match v {
-        Some(Value::List(l)) if l.len() == 3 => Ok([l[0].as_f64()?, l[1].as_f64()?, l[2].as_f64()?]),
+        Some(Value::List(l)) if l.len() == 3 => {
+            Ok([l[0].as_f64()?, l[1].as_f64()?, l[2].as_f64()?])
+        }
         _ => Err("expected a list of 3 numbers".into()),
     }
 }
@@ -256,15 +341,29 @@ mod tests {
         let q = Value::Pose([0.4, 0.0, -0.1, 1.5, 0.1, -0.3]);
         let pq = call("pose_trans", vec![p.clone(), q.clone()]);
         let back = call("pose_trans", vec![call("pose_inv", vec![p.clone()]), pq]);
-        let (Value::Pose(b), Value::Pose(qq)) = (back, q) else { panic!() };
+        let (Value::Pose(b), Value::Pose(qq)) = (back, q) else {
+            panic!()
+        };
         for i in 0..6 {
             assert!((b[i] - qq[i]).abs() < 1e-12);
         }
         // exact: translation-only composition
-        let t = call("pose_trans", vec![Value::Pose([1.0, 2.0, 3.0, 0.0, 0.0, 0.0]), Value::Pose([0.5, 0.0, 0.0, 0.0, 0.0, 0.0])]);
+        let t = call(
+            "pose_trans",
+            vec![
+                Value::Pose([1.0, 2.0, 3.0, 0.0, 0.0, 0.0]),
+                Value::Pose([0.5, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            ],
+        );
         assert_eq!(t, Value::Pose([1.5, 2.0, 3.0, 0.0, 0.0, 0.0]));
         // rotation by pi/2 about z maps x to y
-        let t = call("pose_trans", vec![Value::Pose([0.0, 0.0, 0.0, 0.0, 0.0, std::f64::consts::FRAC_PI_2]), Value::Pose([1.0, 0.0, 0.0, 0.0, 0.0, 0.0])]);
+        let t = call(
+            "pose_trans",
+            vec![
+                Value::Pose([0.0, 0.0, 0.0, 0.0, 0.0, std::f64::consts::FRAC_PI_2]),
+                Value::Pose([1.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
+            ],
+        );
         let Value::Pose(t) = t else { panic!() };
         assert!((t[0]).abs() < 1e-12 && (t[1] - 1.0).abs() < 1e-12);
     }
@@ -272,11 +371,28 @@ mod tests {
     #[test]
     fn math_and_binding_errors() {
         assert_eq!(call("floor", vec![Value::Float(2.7)]), Value::Int(2));
-        assert_eq!(call("max", vec![Value::Int(2), Value::Float(3.5)]), Value::Float(3.5));
+        assert_eq!(
+            call("max", vec![Value::Int(2), Value::Float(3.5)]),
+            Value::Float(3.5)
+        );
         assert!(call_pure("sqrt", &[(None, Value::Float(-1.0))]).is_err());
         assert!(call_pure("pose_inv", &[(Some("zz".into()), Value::Int(1))]).is_err());
         assert!(call_pure("no_such", &[]).unwrap().is_none());
-        let rv = call("rpy2rotvec", vec![Value::List(vec![Value::Float(0.0), Value::Float(0.0), Value::Float(0.5)])]);
-        assert_eq!(rv, Value::List(vec![Value::Float(0.0), Value::Float(0.0), Value::Float(0.5)]));
+        let rv = call(
+            "rpy2rotvec",
+            vec![Value::List(vec![
+                Value::Float(0.0),
+                Value::Float(0.0),
+                Value::Float(0.5),
+            ])],
+        );
+        assert_eq!(
+            rv,
+            Value::List(vec![
+                Value::Float(0.0),
+                Value::Float(0.0),
+                Value::Float(0.5)
+            ])
+        );
     }
 }

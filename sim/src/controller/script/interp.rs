@@ -125,7 +125,10 @@ pub struct Interpreter {
 }
 
 fn rt<T>(line: u32, message: impl Into<String>) -> Result<T, RuntimeError> {
-    Err(RuntimeError { line, message: message.into() })
+    Err(RuntimeError {
+        line,
+        message: message.into(),
+    })
 }
 
 fn collect_defs(block: &Block, out: &mut HashMap<String, Rc<FuncDef>>) -> Result<(), RuntimeError> {
@@ -146,7 +149,10 @@ impl Interpreter {
     pub fn new(program: &Program) -> Result<Interpreter, RuntimeError> {
         let mut funcs = HashMap::new();
         collect_defs(&program.body, &mut funcs)?;
-        let has_statements = program.body.iter().any(|s| !matches!(s.kind, StmtKind::Def(_)));
+        let has_statements = program
+            .body
+            .iter()
+            .any(|s| !matches!(s.kind, StmtKind::Def(_)));
         let (main_block, main_name) = if has_statements {
             (program.body.clone(), "<script>".to_string())
         } else {
@@ -156,7 +162,10 @@ impl Interpreter {
             }) {
                 Some(f) => {
                     if !f.params.is_empty() {
-                        return rt(f.line, format!("program '{}' must take no parameters", f.name));
+                        return rt(
+                            f.line,
+                            format!("program '{}' must take no parameters", f.name),
+                        );
                     }
                     (f.body.clone(), f.name.clone())
                 }
@@ -305,16 +314,31 @@ impl Interpreter {
     }
 
     fn func_frame(&self, tid: usize) -> Option<&Frame> {
-        self.threads[tid].frames.iter().rev().find(|f| matches!(f.kind, FrameKind::Func { .. }))
+        self.threads[tid]
+            .frames
+            .iter()
+            .rev()
+            .find(|f| matches!(f.kind, FrameKind::Func { .. }))
     }
 
     fn func_frame_mut(frames: &mut [Frame]) -> Option<&mut Frame> {
-        frames.iter_mut().rev().find(|f| matches!(f.kind, FrameKind::Func { .. }))
+        frames
+            .iter_mut()
+            .rev()
+            .find(|f| matches!(f.kind, FrameKind::Func { .. }))
     }
 
     fn lookup(&self, tid: usize, name: &str, line: u32) -> Result<Value, RuntimeError> {
-        if let Some(Frame { kind: FrameKind::Func { locals, is_main: false, declared_global, .. }, .. }) =
-            self.func_frame(tid)
+        if let Some(Frame {
+            kind:
+                FrameKind::Func {
+                    locals,
+                    is_main: false,
+                    declared_global,
+                    ..
+                },
+            ..
+        }) = self.func_frame(tid)
         {
             if !declared_global.contains(name) {
                 if let Some(v) = locals.get(name) {
@@ -330,10 +354,23 @@ impl Interpreter {
 
     fn store(&mut self, tid: usize, name: &str, v: Value, force_local: bool) {
         let frames = &mut self.threads[tid].frames;
-        if let Some(Frame { kind: FrameKind::Func { locals, is_main: false, declared_global, .. }, .. }) =
-            Self::func_frame_mut(frames)
+        if let Some(Frame {
+            kind:
+                FrameKind::Func {
+                    locals,
+                    is_main: false,
+                    declared_global,
+                    ..
+                },
+            ..
+        }) = Self::func_frame_mut(frames)
         {
-            if force_local || !declared_global.contains(name) {
+            // URScript scoping: `local` forces a local; a free variable binds to an existing
+            // local, else to an existing global, else becomes a new local.
+            if force_local
+                || (!declared_global.contains(name)
+                    && (locals.contains_key(name) || !self.globals.contains_key(name)))
+            {
                 locals.insert(name.to_string(), v);
                 return;
             }
@@ -341,19 +378,34 @@ impl Interpreter {
         self.globals.insert(name.to_string(), v);
     }
 
-    fn assign(&mut self, tid: usize, target: &Target, v: Value, line: u32) -> Result<(), RuntimeError> {
+    fn assign(
+        &mut self,
+        tid: usize,
+        target: &Target,
+        v: Value,
+        line: u32,
+    ) -> Result<(), RuntimeError> {
         match target {
             Target::Var(n) => {
                 self.store(tid, n, v, false);
                 Ok(())
             }
             Target::Index(n, idx) => {
-                let i = self.eval(tid, idx, line)?.as_i64().map_err(|m| RuntimeError { line, message: m })?;
+                let i = self
+                    .eval(tid, idx, line)?
+                    .as_i64()
+                    .map_err(|m| RuntimeError { line, message: m })?;
                 let mut cur = self.lookup(tid, n, line)?;
                 match &mut cur {
                     Value::List(items) => {
                         if i < 0 || i as usize >= items.len() {
-                            return rt(line, format!("index {i} out of range for '{n}' (length {})", items.len()));
+                            return rt(
+                                line,
+                                format!(
+                                    "index {i} out of range for '{n}' (length {})",
+                                    items.len()
+                                ),
+                            );
                         }
                         items[i as usize] = v;
                     }
@@ -361,9 +413,15 @@ impl Interpreter {
                         if !(0..6).contains(&i) {
                             return rt(line, format!("index {i} out of range for pose '{n}'"));
                         }
-                        p[i as usize] = v.as_f64().map_err(|m| RuntimeError { line, message: m })?;
+                        p[i as usize] =
+                            v.as_f64().map_err(|m| RuntimeError { line, message: m })?;
                     }
-                    other => return rt(line, format!("'{n}' is a {}, not a list", other.type_name())),
+                    other => {
+                        return rt(
+                            line,
+                            format!("'{n}' is a {}, not a list", other.type_name()),
+                        )
+                    }
                 }
                 self.store(tid, n, cur, false);
                 Ok(())
@@ -371,7 +429,13 @@ impl Interpreter {
         }
     }
 
-    fn deliver(&mut self, tid: usize, ret: RetTarget, v: Value, line: u32) -> Result<(), RuntimeError> {
+    fn deliver(
+        &mut self,
+        tid: usize,
+        ret: RetTarget,
+        v: Value,
+        line: u32,
+    ) -> Result<(), RuntimeError> {
         match ret {
             RetTarget::Discard => Ok(()),
             RetTarget::Assign(t) => self.assign(tid, &t, v, line),
@@ -387,7 +451,10 @@ impl Interpreter {
     ) -> Result<Vec<(Option<String>, Value)>, RuntimeError> {
         let mut out = Vec::with_capacity(args.len());
         for a in args {
-            out.push((a.name.clone(), self.eval_with(tid, &a.value, line, &mut *host)?));
+            out.push((
+                a.name.clone(),
+                self.eval_with(tid, &a.value, line, &mut *host)?,
+            ));
         }
         Ok(out)
     }
@@ -403,11 +470,15 @@ impl Interpreter {
         host: &mut dyn Host,
     ) -> Result<Frame, RuntimeError> {
         if f.kind == FuncKind::Thread {
-            return rt(line, format!("'{}' is a thread: start it with 'run {}()'", f.name, f.name));
+            return rt(
+                line,
+                format!("'{}' is a thread: start it with 'run {}()'", f.name, f.name),
+            );
         }
         let vals = self.eval_args(tid, args, line, &mut *host)?;
         let names: Vec<&str> = f.params.iter().map(|(n, _)| n.as_str()).collect();
-        let bound = builtins::bind(&f.name, &names, 0, &vals).map_err(|m| RuntimeError { line, message: m })?;
+        let bound = builtins::bind(&f.name, &names, 0, &vals)
+            .map_err(|m| RuntimeError { line, message: m })?;
         let mut locals = HashMap::new();
         for (i, (pname, default)) in f.params.iter().enumerate() {
             let v = match &bound[i] {
@@ -422,7 +493,12 @@ impl Interpreter {
         Ok(Frame {
             block: f.body.clone(),
             pc: 0,
-            kind: FrameKind::Func { locals, declared_global: HashSet::new(), is_main: false, ret },
+            kind: FrameKind::Func {
+                locals,
+                declared_global: HashSet::new(),
+                is_main: false,
+                ret,
+            },
         })
     }
 
@@ -474,7 +550,10 @@ impl Interpreter {
         }
         match host.call(tid, name, vals, line).map_err(e)? {
             Some(o) => Ok(o),
-            None => rt(line, format!("function '{name}' is not defined or not supported")),
+            None => rt(
+                line,
+                format!("function '{name}' is not defined or not supported"),
+            ),
         }
     }
 
@@ -484,8 +563,18 @@ impl Interpreter {
             StmtKind::Expr(Expr::Call { name, args }) => {
                 return self.exec_call(tid, name, args, line, RetTarget::Discard, host)
             }
-            StmtKind::Assign { target, value: Expr::Call { name, args } } => {
-                return self.exec_call(tid, name, args, line, RetTarget::Assign(target.clone()), host)
+            StmtKind::Assign {
+                target,
+                value: Expr::Call { name, args },
+            } => {
+                return self.exec_call(
+                    tid,
+                    name,
+                    args,
+                    line,
+                    RetTarget::Assign(target.clone()),
+                    host,
+                )
             }
             StmtKind::Expr(e) => {
                 self.eval_host(tid, e, line, host)?;
@@ -495,8 +584,15 @@ impl Interpreter {
                 self.assign(tid, target, v, line)?;
             }
             StmtKind::Global { name, value } => {
-                if let Some(Frame { kind: FrameKind::Func { declared_global, is_main: false, .. }, .. }) =
-                    Self::func_frame_mut(&mut self.threads[tid].frames)
+                if let Some(Frame {
+                    kind:
+                        FrameKind::Func {
+                            declared_global,
+                            is_main: false,
+                            ..
+                        },
+                    ..
+                }) = Self::func_frame_mut(&mut self.threads[tid].frames)
                 {
                     declared_global.insert(name.clone());
                 }
@@ -514,25 +610,42 @@ impl Interpreter {
                 let v = self.eval_host(tid, value, line, host)?;
                 self.store(tid, name, v, true);
             }
-            StmtKind::If { branches, otherwise } => {
+            StmtKind::If {
+                branches,
+                otherwise,
+            } => {
                 let mut chosen = None;
                 for (cond, block) in branches {
                     let c = self.eval_host(tid, cond, line, host)?;
-                    if c.truthy().map_err(|m| RuntimeError { line, message: format!("if: {m}") })? {
+                    if c.truthy().map_err(|m| RuntimeError {
+                        line,
+                        message: format!("if: {m}"),
+                    })? {
                         chosen = Some(block.clone());
                         break;
                     }
                 }
                 self.advance(tid);
                 if let Some(b) = chosen.or_else(|| otherwise.clone()) {
-                    self.threads[tid].frames.push(Frame { block: b, pc: 0, kind: FrameKind::Block });
+                    self.threads[tid].frames.push(Frame {
+                        block: b,
+                        pc: 0,
+                        kind: FrameKind::Block,
+                    });
                 }
                 return Ok(Flow::Next);
             }
             StmtKind::While { cond, body } => {
                 let c = self.eval_host(tid, cond, line, host)?;
-                if c.truthy().map_err(|m| RuntimeError { line, message: format!("while: {m}") })? {
-                    self.threads[tid].frames.push(Frame { block: body.clone(), pc: 0, kind: FrameKind::Loop });
+                if c.truthy().map_err(|m| RuntimeError {
+                    line,
+                    message: format!("while: {m}"),
+                })? {
+                    self.threads[tid].frames.push(Frame {
+                        block: body.clone(),
+                        pc: 0,
+                        kind: FrameKind::Loop,
+                    });
                 } else {
                     self.advance(tid);
                 }
@@ -554,7 +667,10 @@ impl Interpreter {
             StmtKind::Break | StmtKind::Continue => {
                 let is_break = matches!(stmt.kind, StmtKind::Break);
                 let frames = &mut self.threads[tid].frames;
-                let Some(pos) = frames.iter().rposition(|f| !matches!(f.kind, FrameKind::Block)) else {
+                let Some(pos) = frames
+                    .iter()
+                    .rposition(|f| !matches!(f.kind, FrameKind::Block))
+                else {
                     return rt(line, "break/continue outside a loop");
                 };
                 if !matches!(frames[pos].kind, FrameKind::Loop) {
@@ -570,7 +686,10 @@ impl Interpreter {
             StmtKind::Join(e) => {
                 let v = self.eval_host(tid, e, line, host)?;
                 let Value::Thread(other) = v else {
-                    return rt(line, format!("join expects a thread handle, got {}", v.type_name()));
+                    return rt(
+                        line,
+                        format!("join expects a thread handle, got {}", v.type_name()),
+                    );
                 };
                 self.advance(tid);
                 if !self.threads[other].done {
@@ -582,7 +701,10 @@ impl Interpreter {
             StmtKind::Kill(e) => {
                 let v = self.eval_host(tid, e, line, host)?;
                 let Value::Thread(other) = v else {
-                    return rt(line, format!("kill expects a thread handle, got {}", v.type_name()));
+                    return rt(
+                        line,
+                        format!("kill expects a thread handle, got {}", v.type_name()),
+                    );
                 };
                 self.advance(tid);
                 if other == 0 {
@@ -600,7 +722,13 @@ impl Interpreter {
     }
 
     /// Evaluates an expression; user functions inside run to completion immediately.
-    fn eval_host(&mut self, tid: usize, e: &Expr, line: u32, host: &mut dyn Host) -> Result<Value, RuntimeError> {
+    fn eval_host(
+        &mut self,
+        tid: usize,
+        e: &Expr,
+        line: u32,
+        host: &mut dyn Host,
+    ) -> Result<Value, RuntimeError> {
         self.eval_with(tid, e, line, host)
     }
 
@@ -632,18 +760,31 @@ impl Interpreter {
             Expr::Pose(items) => {
                 let mut p = [0.0; 6];
                 for (o, it) in p.iter_mut().zip(items) {
-                    *o = self.eval_with(tid, it, line, &mut *host)?.as_f64().map_err(err)?;
+                    *o = self
+                        .eval_with(tid, it, line, &mut *host)?
+                        .as_f64()
+                        .map_err(err)?;
                 }
                 Value::Pose(p)
             }
             Expr::Index(base, idx) => {
                 let b = self.eval_with(tid, base, line, &mut *host)?;
-                let i = self.eval_with(tid, idx, line, &mut *host)?.as_i64().map_err(err)?;
+                let i = self
+                    .eval_with(tid, idx, line, &mut *host)?
+                    .as_i64()
+                    .map_err(err)?;
                 match b {
-                    Value::List(items) => match usize::try_from(i).ok().and_then(|i| items.get(i)) {
-                        Some(v) => v.clone(),
-                        None => return rt(line, format!("index {i} out of range (length {})", items.len())),
-                    },
+                    Value::List(items) => {
+                        match usize::try_from(i).ok().and_then(|i| items.get(i)) {
+                            Some(v) => v.clone(),
+                            None => {
+                                return rt(
+                                    line,
+                                    format!("index {i} out of range (length {})", items.len()),
+                                )
+                            }
+                        }
+                    }
                     Value::Pose(p) => match usize::try_from(i).ok().and_then(|i| p.get(i)) {
                         Some(v) => Value::Float(*v),
                         None => return rt(line, format!("index {i} out of range for a pose")),
@@ -711,7 +852,10 @@ impl Interpreter {
                 }
                 let mut vals = Vec::with_capacity(args.len());
                 for a in args {
-                    vals.push((a.name.clone(), self.eval_with(tid, &a.value, line, &mut *host)?));
+                    vals.push((
+                        a.name.clone(),
+                        self.eval_with(tid, &a.value, line, &mut *host)?,
+                    ));
                 }
                 if let Some(v) = builtins::call_pure(name, &vals).map_err(err)? {
                     return Ok(v);
@@ -736,7 +880,14 @@ impl Interpreter {
         line: u32,
         host: &mut dyn Host,
     ) -> Result<Value, RuntimeError> {
-        let frame = self.call_frame(tid, f, args, line, RetTarget::Assign(Target::Var("\u{0}ret".into())), &mut *host)?;
+        let frame = self.call_frame(
+            tid,
+            f,
+            args,
+            line,
+            RetTarget::Assign(Target::Var("\u{0}ret".into())),
+            &mut *host,
+        )?;
         let saved = std::mem::replace(&mut self.threads[tid].frames, vec![frame]);
         let saved_wait = self.threads[tid].wait;
         let saved_line = self.current_line;
@@ -786,7 +937,11 @@ impl Interpreter {
 
     /// Names of the threads that are still alive (debugging).
     pub fn live_threads(&self) -> Vec<&str> {
-        self.threads.iter().filter(|t| !t.done).map(|t| t.name.as_str()).collect()
+        self.threads
+            .iter()
+            .filter(|t| !t.done)
+            .map(|t| t.name.as_str())
+            .collect()
     }
 }
 
@@ -794,7 +949,13 @@ impl Interpreter {
 struct NoHost;
 
 impl Host for NoHost {
-    fn call(&mut self, _: usize, _: &str, _: &[(Option<String>, Value)], _: u32) -> Result<Option<Outcome>, String> {
+    fn call(
+        &mut self,
+        _: usize,
+        _: &str,
+        _: &[(Option<String>, Value)],
+        _: u32,
+    ) -> Result<Option<Outcome>, String> {
         Ok(None)
     }
     fn wait_done(&mut self, _: Wait) -> bool {
@@ -878,7 +1039,11 @@ pub fn binary(op: BinOp, a: &Value, b: &Value) -> Result<Value, String> {
         (V::Pose(x), V::Pose(y)) if matches!(op, BinOp::Add | BinOp::Sub) => {
             let mut out = [0.0; 6];
             for i in 0..6 {
-                out[i] = if op == BinOp::Add { x[i] + y[i] } else { x[i] - y[i] };
+                out[i] = if op == BinOp::Add {
+                    x[i] + y[i]
+                } else {
+                    x[i] - y[i]
+                };
             }
             Ok(V::Pose(out))
         }
@@ -909,7 +1074,11 @@ pub fn binary(op: BinOp, a: &Value, b: &Value) -> Result<Value, String> {
         (x, y) => match op {
             BinOp::Eq => Ok(V::Bool(x == y)),
             BinOp::Ne => Ok(V::Bool(x != y)),
-            _ => Err(format!("operator {op:?} is not defined for {} and {}", x.type_name(), y.type_name())),
+            _ => Err(format!(
+                "operator {op:?} is not defined for {} and {}",
+                x.type_name(),
+                y.type_name()
+            )),
         },
     }
 }

@@ -198,7 +198,11 @@ pub fn lex(src: &str) -> Result<Vec<Token>, SyntaxError> {
         if c == '\n' {
             bump!();
             if depth == 0 && !matches!(out.last().map(|t| &t.tok), Some(Tok::Newline) | None) {
-                out.push(Token { tok: Tok::Newline, line: tl, col: tc });
+                out.push(Token {
+                    tok: Tok::Newline,
+                    line: tl,
+                    col: tc,
+                });
             }
             continue;
         }
@@ -206,7 +210,11 @@ pub fn lex(src: &str) -> Result<Vec<Token>, SyntaxError> {
             // URScript tolerates a `;` statement separator on one line.
             bump!();
             if depth == 0 && !matches!(out.last().map(|t| &t.tok), Some(Tok::Newline) | None) {
-                out.push(Token { tok: Tok::Newline, line: tl, col: tc });
+                out.push(Token {
+                    tok: Tok::Newline,
+                    line: tl,
+                    col: tc,
+                });
             }
             continue;
         }
@@ -235,14 +243,23 @@ pub fn lex(src: &str) -> Result<Vec<Token>, SyntaxError> {
             if word == "p" && chars.get(i) == Some(&'[') {
                 bump!();
                 depth += 1;
-                out.push(Token { tok: Tok::PoseOpen, line: tl, col: tc });
+                out.push(Token {
+                    tok: Tok::PoseOpen,
+                    line: tl,
+                    col: tc,
+                });
                 continue;
             }
             let tok = keyword(&word).unwrap_or(Tok::Ident(word));
-            out.push(Token { tok, line: tl, col: tc });
+            out.push(Token {
+                tok,
+                line: tl,
+                col: tc,
+            });
             continue;
         }
-        if c.is_ascii_digit() || (c == '.' && chars.get(i + 1).is_some_and(|d| d.is_ascii_digit())) {
+        if c.is_ascii_digit() || (c == '.' && chars.get(i + 1).is_some_and(|d| d.is_ascii_digit()))
+        {
             let start = i;
             let mut is_float = false;
             while i < chars.len() && chars[i].is_ascii_digit() {
@@ -272,17 +289,31 @@ pub fn lex(src: &str) -> Result<Vec<Token>, SyntaxError> {
             }
             let text: String = chars[start..i].iter().collect();
             if i < chars.len() && (chars[i].is_ascii_alphabetic() || chars[i] == '_') {
-                return Err(err(tl, tc, format!("malformed number '{text}{}'", chars[i])));
+                return Err(err(
+                    tl,
+                    tc,
+                    format!("malformed number '{text}{}'", chars[i]),
+                ));
             }
             let tok = if is_float {
-                Tok::Float(text.parse().map_err(|_| err(tl, tc, format!("malformed number '{text}'")))?)
+                Tok::Float(
+                    text.parse()
+                        .map_err(|_| err(tl, tc, format!("malformed number '{text}'")))?,
+                )
             } else {
                 match text.parse::<i64>() {
                     Ok(v) => Tok::Int(v),
-                    Err(_) => Tok::Float(text.parse().map_err(|_| err(tl, tc, format!("malformed number '{text}'")))?),
+                    Err(_) => Tok::Float(
+                        text.parse()
+                            .map_err(|_| err(tl, tc, format!("malformed number '{text}'")))?,
+                    ),
                 }
             };
-            out.push(Token { tok, line: tl, col: tc });
+            out.push(Token {
+                tok,
+                line: tl,
+                col: tc,
+            });
             continue;
         }
         if c == '"' || c == '\'' {
@@ -313,7 +344,11 @@ pub fn lex(src: &str) -> Result<Vec<Token>, SyntaxError> {
                 s.push(ch);
                 bump!();
             }
-            out.push(Token { tok: Tok::Str(s), line: tl, col: tc });
+            out.push(Token {
+                tok: Tok::Str(s),
+                line: tl,
+                col: tc,
+            });
             continue;
         }
         let two: String = chars[i..(i + 2).min(chars.len())].iter().collect();
@@ -327,7 +362,11 @@ pub fn lex(src: &str) -> Result<Vec<Token>, SyntaxError> {
         if let Some(tok) = tok2 {
             bump!();
             bump!();
-            out.push(Token { tok, line: tl, col: tc });
+            out.push(Token {
+                tok,
+                line: tl,
+                col: tc,
+            });
             continue;
         }
         let tok = match c {
@@ -358,12 +397,24 @@ pub fn lex(src: &str) -> Result<Vec<Token>, SyntaxError> {
             _ => {}
         }
         bump!();
-        out.push(Token { tok, line: tl, col: tc });
+        out.push(Token {
+            tok,
+            line: tl,
+            col: tc,
+        });
     }
     if !matches!(out.last().map(|t| &t.tok), Some(Tok::Newline) | None) {
-        out.push(Token { tok: Tok::Newline, line, col });
+        out.push(Token {
+            tok: Tok::Newline,
+            line,
+            col,
+        });
     }
-    out.push(Token { tok: Tok::Eof, line, col });
+    out.push(Token {
+        tok: Tok::Eof,
+        line,
+        col,
+    });
     Ok(out)
 }
 

@@ -9,7 +9,9 @@ pub fn parse(src: &str) -> Result<Program, SyntaxError> {
     let toks = lex(src)?;
     let mut p = Parser { toks, pos: 0 };
     let body = p.block(&[Tok::Eof])?;
-    Ok(Program { body: Rc::new(body) })
+    Ok(Program {
+        body: Rc::new(body),
+    })
 }
 
 struct Parser {
@@ -36,7 +38,11 @@ impl Parser {
     }
     fn err<T>(&self, message: impl Into<String>) -> Result<T, SyntaxError> {
         let t = self.here();
-        Err(SyntaxError { line: t.line, col: t.col, message: message.into() })
+        Err(SyntaxError {
+            line: t.line,
+            col: t.col,
+            message: message.into(),
+        })
     }
     fn expect(&mut self, tok: Tok, what: &str) -> Result<Token, SyntaxError> {
         if *self.peek() == tok {
@@ -128,7 +134,13 @@ impl Parser {
                 let body = self.body_until_end()?;
                 return Ok(Stmt {
                     line,
-                    kind: StmtKind::Def(Rc::new(FuncDef { kind, name, params, body, line })),
+                    kind: StmtKind::Def(Rc::new(FuncDef {
+                        kind,
+                        name,
+                        params,
+                        body,
+                        line,
+                    })),
                 });
             }
             Tok::If => {
@@ -162,7 +174,13 @@ impl Parser {
                         }
                     }
                 }
-                return Ok(Stmt { line, kind: StmtKind::If { branches, otherwise } });
+                return Ok(Stmt {
+                    line,
+                    kind: StmtKind::If {
+                        branches,
+                        otherwise,
+                    },
+                });
             }
             Tok::While => {
                 self.next();
@@ -170,7 +188,10 @@ impl Parser {
                 self.expect(Tok::Colon, "':'")?;
                 self.end_of_statement()?;
                 let body = self.body_until_end()?;
-                return Ok(Stmt { line, kind: StmtKind::While { cond, body } });
+                return Ok(Stmt {
+                    line,
+                    kind: StmtKind::While { cond, body },
+                });
             }
             Tok::Return => {
                 self.next();
@@ -216,7 +237,10 @@ impl Parser {
                 self.next();
                 let name = self.ident("a variable name")?;
                 self.expect(Tok::Assign, "'='")?;
-                StmtKind::Local { name, value: self.expr()? }
+                StmtKind::Local {
+                    name,
+                    value: self.expr()?,
+                }
             }
             Tok::Elif | Tok::Else | Tok::End => {
                 return self.err(format!("{} without a matching block", self.peek()));
@@ -224,7 +248,10 @@ impl Parser {
             Tok::Ident(name) if *self.peek_at(1) == Tok::Assign => {
                 self.next();
                 self.next();
-                StmtKind::Assign { target: Target::Var(name), value: self.expr()? }
+                StmtKind::Assign {
+                    target: Target::Var(name),
+                    value: self.expr()?,
+                }
             }
             _ => {
                 let e = self.expr()?;
@@ -232,12 +259,17 @@ impl Parser {
                     let target = match e {
                         Expr::Index(base, idx) => match *base {
                             Expr::Var(n) => Target::Index(n, *idx),
-                            _ => return self.err("can only assign to a variable or a list element"),
+                            _ => {
+                                return self.err("can only assign to a variable or a list element")
+                            }
                         },
                         _ => return self.err("can only assign to a variable or a list element"),
                     };
                     self.next();
-                    StmtKind::Assign { target, value: self.expr()? }
+                    StmtKind::Assign {
+                        target,
+                        value: self.expr()?,
+                    }
                 } else {
                     StmtKind::Expr(e)
                 }
@@ -419,19 +451,27 @@ mod tests {
         let src = "def prog():\n  global n = 0\n  thread t():\n    sync()\n  end\n  h = run t()\n  while n < 3:\n    if n == 1:\n      n = n + 1\n    elif n == 2:\n      n = n + 1\n    else:\n      n = n + 1\n    end\n  end\n  join h\n  movej([0,0,0,0,0,0], a=1.2, v=0.5)\nend\n";
         let p = parse(src).unwrap();
         assert_eq!(p.body.len(), 1);
-        let StmtKind::Def(f) = &p.body[0].kind else { panic!() };
+        let StmtKind::Def(f) = &p.body[0].kind else {
+            panic!()
+        };
         assert_eq!(f.name, "prog");
         assert_eq!(f.body.len(), 6);
         assert_eq!(f.body[3].line, 7);
-        let StmtKind::Expr(Expr::Call { args, .. }) = &f.body[5].kind else { panic!() };
+        let StmtKind::Expr(Expr::Call { args, .. }) = &f.body[5].kind else {
+            panic!()
+        };
         assert_eq!(args[1].name.as_deref(), Some("a"));
     }
 
     #[test]
     fn precedence() {
         let p = parse("x = 1 + 2 * 3 == 7 and not False\n").unwrap();
-        let StmtKind::Assign { value, .. } = &p.body[0].kind else { panic!() };
-        let Expr::Binary(BinOp::And, l, _) = value else { panic!("{value:?}") };
+        let StmtKind::Assign { value, .. } = &p.body[0].kind else {
+            panic!()
+        };
+        let Expr::Binary(BinOp::And, l, _) = value else {
+            panic!("{value:?}")
+        };
         assert!(matches!(**l, Expr::Binary(BinOp::Eq, _, _)));
     }
 
@@ -455,6 +495,8 @@ mod tests {
     #[test]
     fn index_assignment() {
         let p = parse("a = [1,2]\na[1] = 5\n").unwrap();
-        assert!(matches!(&p.body[1].kind, StmtKind::Assign { target: Target::Index(n, _), .. } if n == "a"));
+        assert!(
+            matches!(&p.body[1].kind, StmtKind::Assign { target: Target::Index(n, _), .. } if n == "a")
+        );
     }
 }

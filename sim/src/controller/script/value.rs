@@ -69,8 +69,14 @@ impl Value {
                 }
                 Ok(out)
             }
-            Value::List(items) => Err(format!("expected a list of 6 numbers, got {} elements", items.len())),
-            other => Err(format!("expected a list of 6 numbers or a pose, got {}", other.type_name())),
+            Value::List(items) => Err(format!(
+                "expected a list of 6 numbers, got {} elements",
+                items.len()
+            )),
+            other => Err(format!(
+                "expected a list of 6 numbers or a pose, got {}",
+                other.type_name()
+            )),
         }
     }
 
