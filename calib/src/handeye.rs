@@ -103,6 +103,7 @@ impl Method {
 
 /// One robot pose with the target pose observed there.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct PosePair {
     #[serde(rename = "T_base_flange")]
     pub t_base_flange: Pose,

@@ -22,6 +22,7 @@ use serde::{Deserialize, Serialize};
 
 /// One robot pose with the board corners seen there (DESIGN §5 order, px).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct View {
     #[serde(rename = "T_base_flange")]
     pub t_base_flange: Pose,
@@ -378,7 +379,10 @@ pub fn refine_pairs(
     pairs: &[crate::handeye::PosePair],
     init: (&Isometry3<f64>, &Isometry3<f64>),
 ) -> PairRefineResult {
-    let a: Vec<Isometry3<f64>> = pairs.iter().map(|p| setup.a(p.t_base_flange.iso())).collect();
+    let a: Vec<Isometry3<f64>> = pairs
+        .iter()
+        .map(|p| setup.a(p.t_base_flange.iso()))
+        .collect();
     let c: Vec<Isometry3<f64>> = pairs.iter().map(|p| *p.t_camera_target.iso()).collect();
     let residual = |s: &State| -> DVector<f64> {
         let mut r = DVector::zeros(6 * a.len());
@@ -387,13 +391,37 @@ pub fn refine_pairs(
             let e = predicted(&a[i], &s.x, &s.y) * c[i].inverse();
             let w = e.rotation.scaled_axis() * 1e3;
             let t = e.translation.vector * 1e3;
-            r.rows_mut(6 * i, 6).copy_from_slice(&[w.x, w.y, w.z, t.x, t.y, t.z]);
+            r.rows_mut(6 * i, 6)
+                .copy_from_slice(&[w.x, w.y, w.z, t.x, t.y, t.z]);
         }
         r
     };
-    let s0 = State { x: *init.0, y: *init.1, k: Intrinsics::pinhole(1.0, 1.0, 0.0, 0.0) };
-    let lm = minimize(s0, 12, residual, retract_state, &LmOptions { max_iter: 100, loss: Loss::Huber(3.0), block: 6, h: 1e-8 });
+    let s0 = State {
+        x: *init.0,
+        y: *init.1,
+        k: Intrinsics::pinhole(1.0, 1.0, 0.0, 0.0),
+    };
+    let lm = minimize(
+        s0,
+        12,
+        residual,
+        retract_state,
+        &LmOptions {
+            max_iter: 100,
+            loss: Loss::Huber(3.0),
+            block: 6,
+            h: 1e-8,
+        },
+    );
     let sd = lm.std_devs();
-    let pstd = |o: usize| PoseStd { rotation_rad: [sd[o], sd[o + 1], sd[o + 2]], translation_m: [sd[o + 3], sd[o + 4], sd[o + 5]] };
-    PairRefineResult { camera: lm.state.x, target: lm.state.y, camera_std: pstd(0), target_std: pstd(6) }
+    let pstd = |o: usize| PoseStd {
+        rotation_rad: [sd[o], sd[o + 1], sd[o + 2]],
+        translation_m: [sd[o + 3], sd[o + 4], sd[o + 5]],
+    };
+    PairRefineResult {
+        camera: lm.state.x,
+        target: lm.state.y,
+        camera_std: pstd(0),
+        target_std: pstd(6),
+    }
 }
