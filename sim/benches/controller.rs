@@ -1,13 +1,18 @@
 //! Real-time margin of the emulator's 500 Hz loop and the RTDE period jitter a client sees.
 //! Plain timing harness: `cargo bench -p sim --bench controller` (or `--profile test`).
 
-use sim::controller::{robot_mode, ChainKinematics, Controller, ControllerConfig, Emulator, EmulatorConfig};
+use sim::controller::{
+    robot_mode, ChainKinematics, Controller, ControllerConfig, Emulator, EmulatorConfig,
+};
 use std::net::{IpAddr, Ipv4Addr};
 use std::time::{Duration, Instant};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 
-const URDF: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../../shared/robots/ur_description/ur5e.urdf");
+const URDF: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../shared/robots/ur_description/ur5e.urdf"
+);
 
 fn pct(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
@@ -19,7 +24,10 @@ fn kin() -> Box<ChainKinematics> {
 }
 
 fn step_times(name: &str, script: &str) {
-    let cfg = ControllerConfig { start_mode: robot_mode::RUNNING, ..Default::default() };
+    let cfg = ControllerConfig {
+        start_mode: robot_mode::RUNNING,
+        ..Default::default()
+    };
     let mut c = Controller::new(cfg, kin(), None);
     c.submit_script(script).unwrap();
     let mut t = Vec::with_capacity(20_000);
@@ -61,7 +69,9 @@ async fn client_jitter(seconds: f64) {
     send(&mut s, b'V', &2u16.to_be_bytes()).await;
     recv(&mut s).await;
     let mut o = 500.0f64.to_be_bytes().to_vec();
-    o.extend_from_slice(b"timestamp,actual_q,actual_qd,robot_mode,safety_status_bits,runtime_state");
+    o.extend_from_slice(
+        b"timestamp,actual_q,actual_qd,robot_mode,safety_status_bits,runtime_state",
+    );
     send(&mut s, b'O', &o).await;
     recv(&mut s).await;
     send(&mut s, b'S', &[]).await;
@@ -80,9 +90,17 @@ async fn client_jitter(seconds: f64) {
     gaps.remove(0);
     let n = gaps.len();
     let rate = n as f64 / gaps.iter().sum::<f64>() * 1e3;
-    let (p50, p99, max) = (pct(&mut gaps, 0.5), pct(&mut gaps, 0.99), pct(&mut gaps, 1.0));
+    let (p50, p99, max) = (
+        pct(&mut gaps, 0.5),
+        pct(&mut gaps, 0.99),
+        pct(&mut gaps, 1.0),
+    );
     let mut busy = h.loop_stats().busy;
-    let busy_p99 = if busy.is_empty() { f64::NAN } else { pct(&mut busy, 0.99) * 1e6 };
+    let busy_p99 = if busy.is_empty() {
+        f64::NAN
+    } else {
+        pct(&mut busy, 0.99) * 1e6
+    };
     println!("rtde client over {seconds} s: {n} packages, {rate:.2} Hz; inter-arrival p50 {p50:.3} ms, p99 {p99:.3} ms, max {max:.3} ms; loop busy p99 {busy_p99:.1} us; late cycles {}", h.loop_stats().late_cycles);
     h.shutdown();
 }
@@ -95,6 +113,10 @@ fn main() {
     step_times("movej", "def p():\n  while True:\n    movej([1, -1.2, 1.2, -1.5, -1.5, 0], a=2, v=1)\n    movej([-1, -1.8, 1.8, -1.5, -1.5, 0], a=2, v=1)\n  end\nend\n");
     step_times("movel", "def p():\n  x = get_actual_tcp_pose()\n  while True:\n    movel(pose_trans(x, p[0.1, 0, 0, 0, 0, 0]), a=1, v=0.25)\n    movel(x, a=1, v=0.25)\n  end\nend\n");
     step_times("servoj", "def p():\n  q = get_actual_joint_positions()\n  i = 0\n  while True:\n    i = i + 1\n    q[0] = sin(i * 0.002)\n    servoj(q, t=0.002, lookahead_time=0.05, gain=500)\n  end\nend\n");
-    let rt = tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build().unwrap();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
     rt.block_on(client_jitter(5.0));
 }
