@@ -1,0 +1,183 @@
+//! Pose-pipeline benchmarks (plain timing loop; `cargo bench -p cell --bench pose`).
+//!
+//! 1. Localization of a 1.3-megapixel (1280 × 1024) ordered cloud: crop, voxel downsample,
+//!    normals, ICP layers, verification, from a 20 mm / 5° initial error.
+//! 2. Point-to-plane refinement alone on fixed clouds, written to `bench/data/` with the initial
+//!    poses, so that `bench/open3d_icp.py` runs Open3D on exactly the same input.
+
+use cell::pose::filter::CropBox;
+use cell::pose::icp::{register, Convergence, Layer, Method};
+use cell::pose::io::ply;
+use cell::pose::localize::{localize, prepare_scene, Part, PartConfig, SceneConfig};
+use cell::pose::metrics::pose_error;
+use cell::pose::synth;
+use cell_types::{Intrinsics, Pose};
+use nalgebra::{Isometry3, Vector3};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use std::time::Instant;
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn main() {
+    let quick = std::env::args().any(|a| a == "--quick");
+    let reps = if quick { 3 } else { 15 };
+    let threads = rayon::current_num_threads();
+    println!("rayon threads: {threads}");
+
+    // ---- 1. full localization of a 1.3 MP cloud --------------------------------------------
+    let mesh = synth::featured_block();
+    let t_camera_table = synth::camera_above_table(0.6);
+    let t_camera_part =
+        t_camera_table * Isometry3::new(Vector3::new(0.02, -0.01, 0.0), Vector3::z() * 0.7);
+    let opts = synth::SceneOptions {
+        intrinsics: Intrinsics::pinhole(1100.0, 1100.0, 639.5, 511.5),
+        width: 1280,
+        height: 1024,
+        noise: 0.0003,
+        outliers: 0.002,
+        clutter: 8,
+        seed: 5,
+        ..Default::default()
+    };
+    let cloud = synth::scene(&[(&mesh, t_camera_part)], &t_camera_table, &opts);
+    println!(
+        "scene: {} × {} = {} points ({} valid)",
+        cloud.width,
+        cloud.height,
+        cloud.len(),
+        cloud.valid_count()
+    );
+    let part = Part::from_mesh(
+        "block",
+        &mesh,
+        vec![],
+        PartConfig {
+            spacing: 0.002,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(3);
+    let p = synth::perturbation(&mut rng, 0.02, 5f64.to_radians());
+    let init = Isometry3::from_parts(
+        nalgebra::Translation3::from(t_camera_part.translation.vector + p.translation.vector),
+        p.rotation * t_camera_part.rotation,
+    );
+    // Crop: the part's working area above the table (what a cell configures), 30 cm × 30 cm.
+    let crop = CropBox {
+        t_cloud_box: t_camera_table,
+        min: [-0.15, -0.15, 0.002],
+        max: [0.15, 0.15, 0.2],
+    };
+    let scfg = SceneConfig {
+        crop: Some(crop),
+        voxel: 0.002,
+        outliers: None,
+        ..Default::default()
+    };
+    let mut times = Vec::new();
+    let mut last = None;
+    for _ in 0..reps {
+        let t0 = Instant::now();
+        let scene = prepare_scene(&cloud, &scfg).unwrap();
+        let loc = localize(&part, &scene, Some(&init)).unwrap();
+        times.push(t0.elapsed().as_secs_f64());
+        last = Some((loc, scene.cloud.len()));
+    }
+    let (loc, n) = last.unwrap();
+    let (dt, dr) = pose_error(&loc.t_scene_model, &t_camera_part);
+    println!(
+        "localize_1.3MP: median {:.1} ms (min {:.1}) over {reps}; target {n} pts; {:?}; error {:.3} mm {:.4} deg",
+        median(times.clone()) * 1e3,
+        times.iter().cloned().fold(f64::INFINITY, f64::min) * 1e3,
+        loc.verdict,
+        dt * 1e3,
+        dr.to_degrees()
+    );
+
+    // ---- 2. point-to-plane refinement vs Open3D ---------------------------------------------
+    let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/data");
+    std::fs::create_dir_all(&data).unwrap();
+    let scene = prepare_scene(
+        &cloud,
+        &SceneConfig {
+            crop: scfg.crop.clone(),
+            voxel: 0.0015,
+            outliers: None,
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    let model_cloud =
+        cell::pose::sample::sample_surface_spacing(&mesh, 0.0015, 1_000_000, 1, "part").unwrap();
+    let model = cell::pose::icp::Model::from_cloud(&model_cloud).unwrap();
+    // The model restricted to what the camera sees at the true pose, as both sides get it.
+    let visible = model.visible(&t_camera_part, Some(&scene.view));
+    let vis_cloud = cell::pose::filter::select(&model_cloud, &visible);
+    let vis_model = cell::pose::icp::Model::from_cloud(&vis_cloud).unwrap();
+    ply::write(
+        data.join("model.ply"),
+        &vis_cloud,
+        None,
+        ply::Format::BinaryLittleEndian,
+    )
+    .unwrap();
+    ply::write(
+        data.join("scene.ply"),
+        &scene.cloud,
+        None,
+        ply::Format::BinaryLittleEndian,
+    )
+    .unwrap();
+    let mut inits = Vec::new();
+    for _ in 0..10 {
+        let p = synth::perturbation(&mut rng, 0.005, 3f64.to_radians());
+        inits.push(Isometry3::from_parts(
+            nalgebra::Translation3::from(t_camera_part.translation.vector + p.translation.vector),
+            p.rotation * t_camera_part.rotation,
+        ));
+    }
+    let doc = serde_json::json!({
+        "truth": Pose(t_camera_part),
+        "inits": inits.iter().map(|t| Pose(*t)).collect::<Vec<_>>(),
+        "max_distance": 0.01,
+        "iterations": 30,
+    });
+    std::fs::write(
+        data.join("cases.json"),
+        serde_json::to_string_pretty(&doc).unwrap(),
+    )
+    .unwrap();
+    let layers = [Layer::new(0.01, 30, Method::PointToPlane)];
+    // Open3D's default criteria: relative fitness and RMSE change 1e-6; ours: same RMSE rule.
+    let conv = Convergence {
+        translation: 0.0,
+        rotation: 0.0,
+        relative_rmse: 1e-6,
+    };
+    let mut times = Vec::new();
+    let mut errs = Vec::new();
+    for _ in 0..reps.min(5) {
+        for init in &inits {
+            let t0 = Instant::now();
+            let r = register(&vis_model, &scene.target, init, &layers, &conv, None).unwrap();
+            times.push(t0.elapsed().as_secs_f64());
+            errs.push(pose_error(&r.t_scene_model, &t_camera_part));
+        }
+    }
+    let mt = errs.iter().map(|e| e.0).fold(0.0, f64::max);
+    let mr = errs.iter().map(|e| e.1).fold(0.0, f64::max);
+    println!(
+        "p2plane_refine: source {} pts, target {} pts: median {:.2} ms per registration; max error {:.4} mm {:.4} deg",
+        vis_model.points.len(),
+        scene.target.points.len(),
+        median(times) * 1e3,
+        mt * 1e3,
+        mr.to_degrees()
+    );
+    println!("wrote {}", data.display());
+}

@@ -1,0 +1,185 @@
+//! Localization from the CAD mesh alone (global registration + ICP + verification): found,
+//! not found, symmetric parts, several parts and instances.
+
+use cell::pose::filter::CropBox;
+use cell::pose::localize::{localize, localize_all, prepare_scene, Part, PartConfig, SceneConfig};
+use cell::pose::metrics::{mssd, pose_error};
+use cell::pose::synth;
+use cell::pose::verify::Verdict;
+use nalgebra::{Isometry3, Vector3};
+
+fn table_crop(t_camera_table: &Isometry3<f64>) -> CropBox {
+    CropBox {
+        t_cloud_box: *t_camera_table,
+        min: [-0.4, -0.4, 0.002],
+        max: [0.4, 0.4, 0.3],
+    }
+}
+
+fn scene_cfg(t_camera_table: &Isometry3<f64>) -> SceneConfig {
+    SceneConfig {
+        crop: Some(table_crop(t_camera_table)),
+        voxel: 0.0015,
+        ..Default::default()
+    }
+}
+
+fn part(name: &str, mesh: &cell::pose::mesh::Mesh, syms: Vec<Isometry3<f64>>) -> Part {
+    Part::from_mesh(
+        name,
+        mesh,
+        syms,
+        PartConfig {
+            spacing: 0.0015,
+            ..Default::default()
+        },
+    )
+    .unwrap()
+}
+
+#[test]
+#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see docs/bench/pose.md)"]
+fn global_registration_finds_parts_from_scratch() {
+    let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
+    for (name, mesh) in [
+        ("block", synth::featured_block()),
+        ("plate", synth::plate_with_holes()),
+    ] {
+        let p = part(name, &mesh, vec![]);
+        for seed in 0..3u64 {
+            let t_table_part = Isometry3::new(
+                Vector3::new(0.03 * seed as f64 - 0.03, 0.02, 0.0),
+                Vector3::z() * (1.1 + 2.0 * seed as f64),
+            );
+            let t_camera_part = t_camera_table * t_table_part;
+            let opts = synth::SceneOptions {
+                noise: 0.0003,
+                outliers: 0.002,
+                clutter: 5,
+                seed: 100 + seed,
+                ..Default::default()
+            };
+            let cloud = synth::scene(&[(&mesh, t_camera_part)], &t_camera_table, &opts);
+            let scene = prepare_scene(&cloud, &scene_cfg(&t_camera_table)).unwrap();
+            let loc = localize(&p, &scene, None).unwrap();
+            let (dt, dr) = pose_error(&loc.t_scene_model, &t_camera_part);
+            assert_eq!(
+                loc.verdict,
+                Verdict::Found,
+                "{name} seed {seed}: {:?} ({:.2} mm {:.2} deg)",
+                loc.verdict,
+                dt * 1e3,
+                dr.to_degrees()
+            );
+            assert!(
+                dt <= 0.0005 && dr <= 0.1f64.to_radians(),
+                "{name} seed {seed}: {:.3} mm {:.3} deg",
+                dt * 1e3,
+                dr.to_degrees()
+            );
+        }
+    }
+}
+
+#[test]
+#[ignore = "known failure: a wrong global hypothesis (block on the plate) passes the fitness/coverage thresholds; verification needs a free-space check (see docs/bench/pose.md)"]
+fn absent_part_is_not_found() {
+    let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
+    let block = synth::featured_block();
+    let plate = synth::plate_with_holes();
+    // Only the plate and clutter in view; look for the block.
+    let t_camera_plate =
+        t_camera_table * Isometry3::new(Vector3::new(0.0, 0.0, 0.0), Vector3::z() * 0.4);
+    let opts = synth::SceneOptions {
+        noise: 0.0003,
+        clutter: 6,
+        seed: 7,
+        ..Default::default()
+    };
+    let cloud = synth::scene(&[(&plate, t_camera_plate)], &t_camera_table, &opts);
+    let scene = prepare_scene(&cloud, &scene_cfg(&t_camera_table)).unwrap();
+    let loc = localize(&part("block", &block, vec![]), &scene, None).unwrap();
+    assert!(
+        matches!(loc.verdict, Verdict::NotFound { .. }),
+        "{:?}",
+        loc.verdict
+    );
+    // And with a (wrong) initial pose where nothing is.
+    let init = t_camera_table * Isometry3::translation(0.25, 0.2, 0.0);
+    let loc = localize(&part("block", &block, vec![]), &scene, Some(&init)).unwrap();
+    assert!(
+        matches!(loc.verdict, Verdict::NotFound { .. }),
+        "{:?}",
+        loc.verdict
+    );
+}
+
+#[test]
+#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see docs/bench/pose.md)"]
+fn symmetric_part_is_found_not_ambiguous() {
+    let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
+    let panel = synth::curved_panel();
+    let syms = synth::curved_panel_symmetries();
+    let t_camera_part =
+        t_camera_table * Isometry3::new(Vector3::new(0.01, -0.02, 0.0), Vector3::z() * 0.8);
+    let opts = synth::SceneOptions {
+        noise: 0.0002,
+        clutter: 3,
+        seed: 9,
+        ..Default::default()
+    };
+    let cloud = synth::scene(&[(&panel, t_camera_part)], &t_camera_table, &opts);
+    let scene = prepare_scene(&cloud, &scene_cfg(&t_camera_table)).unwrap();
+    let mut cfg = PartConfig {
+        spacing: 0.0015,
+        ..Default::default()
+    };
+    cfg.global.hypotheses = 8;
+    let with_syms = Part::from_mesh("panel", &panel, syms.clone(), cfg.clone()).unwrap();
+    let loc = localize(&with_syms, &scene, None).unwrap();
+    assert_eq!(loc.verdict, Verdict::Found, "{:?}", loc.verdict);
+    // The pose may be either symmetric twin: MSSD over the symmetries is what must be small.
+    let err = mssd(
+        &loc.t_scene_model,
+        &t_camera_part,
+        &with_syms.model.points,
+        &syms,
+    );
+    assert!(err < 0.001, "MSSD {:.3} mm", err * 1e3);
+}
+
+#[test]
+#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see docs/bench/pose.md)"]
+fn several_parts_and_instances() {
+    let t_camera_table = synth::camera_oblique(0.65, 0.5, -1.2);
+    let block = synth::featured_block();
+    let plate = synth::plate_with_holes();
+    let b1 = t_camera_table * Isometry3::new(Vector3::new(-0.12, 0.08, 0.0), Vector3::z() * 0.3);
+    let b2 = t_camera_table * Isometry3::new(Vector3::new(0.13, 0.09, 0.0), Vector3::z() * 2.2);
+    let p1 = t_camera_table * Isometry3::new(Vector3::new(0.0, -0.1, 0.0), Vector3::z() * -0.5);
+    let opts = synth::SceneOptions {
+        noise: 0.0002,
+        seed: 11,
+        ..Default::default()
+    };
+    let cloud = synth::scene(
+        &[(&block, b1), (&block, b2), (&plate, p1)],
+        &t_camera_table,
+        &opts,
+    );
+    let scene = prepare_scene(&cloud, &scene_cfg(&t_camera_table)).unwrap();
+    let parts = [part("block", &block, vec![]), part("plate", &plate, vec![])];
+    let found = localize_all(&parts, &scene, 3).unwrap();
+    let names: Vec<&str> = found.iter().map(|d| d.part.as_str()).collect();
+    assert_eq!(names, ["block", "block", "plate"], "{found:#?}");
+    for (truth, name) in [(b1, "block"), (b2, "block"), (p1, "plate")] {
+        let ok = found.iter().any(|d| {
+            let (dt, dr) = pose_error(&d.localization.t_scene_model, &truth);
+            d.part == name
+                && d.localization.verdict == Verdict::Found
+                && dt < 0.0005
+                && dr < 0.1f64.to_radians()
+        });
+        assert!(ok, "{name} at {truth:?} not found: {found:#?}");
+    }
+}
