@@ -438,10 +438,8 @@ impl UrIk {
                     let th2 = y.atan2(x) - (a3 * s3).atan2(a2 + a3 * c3);
                     let th4 = th234 - th2 - th3;
                     let theta = [th1, th2, th3, th4, th5, th6];
-                    let q = &mut out[n];
-                    for i in 0..6 {
-                        q[i] = wrap(self.sign[i] * (theta[i] - self.offset[i]));
-                    }
+                    out[n] =
+                        std::array::from_fn(|i| wrap(self.sign[i] * (theta[i] - self.offset[i])));
                     n += 1;
                 }
             }
@@ -471,11 +469,12 @@ impl UrIk {
         let mut result: Vec<[f64; 6]> = Vec::new();
         for q in self.solve(t_base_tip) {
             let mut cands: Vec<Vec<f64>> = Vec::with_capacity(6);
-            for i in 0..6 {
-                let (lo, hi) = self.limits[i];
+            for (&qi, &(lo, hi)) in q.iter().zip(&self.limits) {
                 let mut c: Vec<f64> = (-3..=3)
-                    .map(|k| q[i] + k as f64 * TAU)
+                    .map(|k| qi + k as f64 * TAU)
                     .filter(|v| *v >= lo - 1e-12 && *v <= hi + 1e-12)
+                    // Joints without limits (continuous) keep the value in [−π, π) only.
+                    .filter(|v| (lo.is_finite() && hi.is_finite()) || *v == qi)
                     .map(|v| v.clamp(lo, hi))
                     .collect();
                 c.sort_by(|a, b| a.abs().total_cmp(&b.abs()));

@@ -289,7 +289,7 @@ fn geometry(
         }
         urdf_rs::Geometry::Mesh { filename, scale } => {
             let scale = scale.map(|s| s.0).unwrap_or([1.0; 3]);
-            if !finite3(&scale) || scale.iter().any(|&s| s == 0.0) {
+            if !finite3(&scale) || scale.contains(&0.0) {
                 return Err(format!(
                     "mesh scale must be finite and non-zero, got {scale:?}"
                 ));
