@@ -143,6 +143,8 @@ fn movel_is_straight_in_cartesian_space() {
         let d = p - p0;
         max_dev = max_dev.max((d - dir * d.dot(&dir)).norm());
         max_v = max_v.max((p - last).norm() / 0.002);
+        let sp = c.st.actual_tcp_speed;
+        assert!((nalgebra::Vector3::new(sp[0], sp[1], sp[2]) - (p - last) / 0.002).norm() < 1e-9);
         last = p;
         if c.st.runtime_state == runtime_state::STOPPED {
             break;

@@ -520,9 +520,13 @@ impl Controller {
             self.st.actual_qd = [0.0; 6];
             self.st.target_qd = [0.0; 6];
         }
+        let before = pose_to_iso(&self.st.actual_tcp_pose);
         self.update_tcp();
-        let f = self.kin.fk(&self.st.actual_q);
-        let _ = f;
+        // TCP speed from the pose change over the cycle: [v; ω] in base
+        let after = pose_to_iso(&self.st.actual_tcp_pose);
+        let v = (after.translation.vector - before.translation.vector) / DT;
+        let w = (after.rotation * before.rotation.inverse()).scaled_axis() / DT;
+        self.st.actual_tcp_speed = [v.x, v.y, v.z, w.x, w.y, w.z];
     }
 
     fn halt_in_place(&mut self) {
