@@ -1,8 +1,363 @@
-//! `cell calib ...` commands: owned by the calibration feature; replaced when it lands.
+//! `cell calib ...`: hand-eye from pose pairs or board observations, checkerboard detection and
+//! intrinsic calibration (the `calib` crate does the work; this file parses, checks and prints).
+
+use anyhow::{bail, Context};
+use calib::certificate::{certify, Certificate};
+use calib::detect::{detect_checkerboard, Gray};
+use calib::refine::{refine_pairs, solve_views, PoseStd, RefineOptions, View};
+use calib::synth::Board;
+use calib::{solve_pairs, HandEyeOptions, Method, PosePair, Setup};
+use cell_types::{Intrinsics, Pose};
+use nalgebra::Isometry3;
+use serde::Deserialize;
+use serde_json::{json, Value};
+use std::path::PathBuf;
 
 #[derive(clap::Subcommand, Debug)]
-pub enum CalibCommand {}
+pub enum CalibCommand {
+    /// Solve hand-eye from pose pairs or target observations (INPUT.json).
+    Handeye(HandeyeArgs),
+    /// Detect the inner corners of a checkerboard in an image.
+    Detect(DetectArgs),
+    /// Intrinsic calibration (Zhang + refinement) from checkerboard images.
+    Intrinsics(IntrinsicsArgs),
+}
 
-pub fn run(_cmd: &CalibCommand, _json: bool) -> anyhow::Result<()> {
-    anyhow::bail!("this command is not implemented yet")
+#[derive(clap::Args, Debug)]
+pub struct HandeyeArgs {
+    /// `{ "setup", "pairs" }` or `{ "setup", "views", "board", "intrinsics" }`.
+    pub input: PathBuf,
+    /// tsai | park | horaud | andreff | daniilidis | shah | li | refine
+    #[arg(long, default_value = "refine")]
+    pub method: String,
+    /// Views mode: also refine the camera intrinsics.
+    #[arg(long)]
+    pub refine_intrinsics: bool,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DetectArgs {
+    pub image: PathBuf,
+    /// Inner corners, COLSxROWS (e.g. 9x6).
+    #[arg(long)]
+    pub pattern: String,
+    /// Square size (m): also print each corner's position in the `target` frame.
+    #[arg(long)]
+    pub square: Option<f64>,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct IntrinsicsArgs {
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+    #[arg(long)]
+    pub pattern: String,
+    #[arg(long)]
+    pub square: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct Input {
+    setup: Setup,
+    pairs: Option<Vec<PosePair>>,
+    views: Option<Vec<View>>,
+    board: Option<Board>,
+    intrinsics: Option<Intrinsics>,
+}
+
+pub fn parse_pattern(s: &str) -> anyhow::Result<(usize, usize)> {
+    let parts: Vec<&str> = s.split(['x', 'X']).collect();
+    if parts.len() == 2 {
+        if let (Ok(c), Ok(r)) = (
+            parts[0].trim().parse::<usize>(),
+            parts[1].trim().parse::<usize>(),
+        ) {
+            if c >= 2 && r >= 2 {
+                return Ok((c, r));
+            }
+        }
+    }
+    bail!("--pattern {s:?}: expected COLSxROWS inner corners, each at least 2 (e.g. 9x6)")
+}
+
+fn pose_std_json(s: &PoseStd) -> Value {
+    json!({ "rotation_deg": s.rotation_rad.map(f64::to_degrees), "translation_mm": s.translation_m.map(|v| v * 1e3) })
+}
+
+fn cert_json(c: Result<Certificate, calib::CalibError>) -> Value {
+    match c {
+        Ok(c) => serde_json::to_value(c).unwrap_or(Value::Null),
+        Err(e) => json!({ "error": e.to_string() }),
+    }
+}
+
+fn handeye(a: &HandeyeArgs, json_out: bool) -> anyhow::Result<()> {
+    let path = a.input.display().to_string();
+    let text = std::fs::read_to_string(&a.input).with_context(|| format!("{path}: cannot read"))?;
+    let input: Input = serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+    let method = if a.method == "refine" {
+        None
+    } else {
+        Some(Method::parse(&a.method).ok_or_else(|| {
+            anyhow::anyhow!("--method {:?}: expected tsai, park, horaud, andreff, daniilidis, shah, li or refine", a.method)
+        })?)
+    };
+    let setup = input.setup;
+    let opts = HandEyeOptions::default();
+    let doc = match (&input.pairs, &input.views) {
+        (Some(_), Some(_)) => bail!("{path}: give either \"pairs\" or \"views\", not both"),
+        (None, None) => bail!("{path}: missing \"pairs\" or \"views\""),
+        (Some(pairs), None) => {
+            if input.board.is_some() || input.intrinsics.is_some() {
+                bail!(
+                    "{path}: \"board\" and \"intrinsics\" belong to \"views\" input, not \"pairs\""
+                );
+            }
+            let init = solve_pairs(setup, pairs, method.unwrap_or(Method::Park), &opts)
+                .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+            let (x, y, std) = match method {
+                Some(_) => (init.camera, init.target, Value::Null),
+                None => {
+                    let r = refine_pairs(setup, pairs, (&init.camera, &init.target));
+                    (
+                        r.camera,
+                        r.target,
+                        json!({ setup.camera_key(): pose_std_json(&r.camera_std), setup.target_key(): pose_std_json(&r.target_std) }),
+                    )
+                }
+            };
+            let f: Vec<Isometry3<f64>> = pairs.iter().map(|p| *p.t_base_flange.iso()).collect();
+            let c: Vec<Isometry3<f64>> = pairs.iter().map(|p| *p.t_camera_target.iso()).collect();
+            let sol = calib::HandEyeSolution {
+                camera: x,
+                target: y,
+                ..init.clone()
+            };
+            let res = calib::handeye::pair_residuals(&sol, pairs);
+            let rms = |f: &dyn Fn(&calib::handeye::PairResidual) -> f64| {
+                (res.iter().map(|r| f(r).powi(2)).sum::<f64>() / res.len() as f64).sqrt()
+            };
+            json!({
+                "setup": setup,
+                "method": a.method,
+                setup.camera_key(): Pose(x),
+                setup.target_key(): Pose(y),
+                "std": std,
+                "residuals": { "rms_mm": rms(&|r| r.mm), "rms_deg": rms(&|r| r.deg), "views": res },
+                "motions_used": init.motions_used,
+                "motions_dropped": init.motions_dropped,
+                "certificate": cert_json(certify(setup, &f, &c, &x, &opts)),
+            })
+        }
+        (None, Some(views)) => {
+            let board = input.board.ok_or_else(|| {
+                anyhow::anyhow!(
+                    "{path}: \"views\" needs \"board\": {{ \"cols\", \"rows\", \"square\" }}"
+                )
+            })?;
+            let k = input.intrinsics.ok_or_else(|| anyhow::anyhow!("{path}: \"views\" needs \"intrinsics\": {{ \"fx\", \"fy\", \"cx\", \"cy\", \"distortion\" }}"))?;
+            if !(k.fx > 0.0
+                && k.fy > 0.0
+                && k.fx.is_finite()
+                && k.fy.is_finite()
+                && k.cx.is_finite()
+                && k.cy.is_finite()
+                && k.distortion.iter().all(|v| v.is_finite()))
+            {
+                bail!("{path}: intrinsics: fx, fy must be positive and every value finite");
+            }
+            let ropts = RefineOptions {
+                init_method: method.unwrap_or(Method::Park),
+                refine_intrinsics: a.refine_intrinsics,
+                ..Default::default()
+            };
+            let r = solve_views(setup, views, &board, &k, &ropts)
+                .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+            let (x, y, std) = match method {
+                Some(_) => (r.initial.0, r.initial.1, Value::Null),
+                None => (
+                    r.camera,
+                    r.target,
+                    json!({
+                        setup.camera_key(): pose_std_json(&r.camera_std),
+                        setup.target_key(): pose_std_json(&r.target_std),
+                        "intrinsics": r.intrinsics_std,
+                    }),
+                ),
+            };
+            let f: Vec<Isometry3<f64>> = views.iter().map(|v| *v.t_base_flange.iso()).collect();
+            json!({
+                "setup": setup,
+                "method": a.method,
+                setup.camera_key(): Pose(x),
+                setup.target_key(): Pose(y),
+                "intrinsics": r.intrinsics,
+                "std": std,
+                "residuals": { "rms_px": r.rms_px, "views": r.residuals },
+                "certificate": cert_json(certify(setup, &f, &r.pnp, &x, &opts)),
+            })
+        }
+    };
+    emit_doc(json_out, &doc, setup);
+    Ok(())
+}
+
+fn emit_doc(json_out: bool, doc: &Value, setup: Setup) {
+    crate::cli::emit(json_out, doc, || {
+        let p = |k: &str| -> String {
+            serde_json::from_value::<Pose>(doc[k].clone())
+                .map(|p| p.to_string())
+                .unwrap_or_default()
+        };
+        let mut s = format!(
+            "{}: {}\n{}: {}\n",
+            setup.camera_key(),
+            p(setup.camera_key()),
+            setup.target_key(),
+            p(setup.target_key())
+        );
+        let r = &doc["residuals"];
+        if let Some(px) = r["rms_px"].as_f64() {
+            s += &format!("reprojection RMS {px:.3} px\n");
+        }
+        if let Some(mm) = r["rms_mm"].as_f64() {
+            s += &format!(
+                "pose residual RMS {mm:.3} mm, {:.4} deg\n",
+                r["rms_deg"].as_f64().unwrap_or(0.0)
+            );
+        }
+        let c = &doc["certificate"];
+        if let Some(t) = c["tight"].as_bool() {
+            s += &format!(
+                "certificate: relaxation {}, {}, duality gap {:.3e}",
+                if t { "tight" } else { "not tight" },
+                if c["certified"].as_bool() == Some(true) {
+                    "rotation globally optimal"
+                } else {
+                    "not certified"
+                },
+                c["duality_gap"].as_f64().unwrap_or(f64::NAN)
+            );
+        } else if let Some(e) = c["error"].as_str() {
+            s += &format!("certificate: {e}");
+        }
+        s
+    });
+}
+
+fn detect(a: &DetectArgs, json_out: bool) -> anyhow::Result<()> {
+    let (cols, rows) = parse_pattern(&a.pattern)?;
+    if let Some(sq) = a.square {
+        if !(sq.is_finite() && sq > 0.0) {
+            bail!("--square {sq}: must be a positive size in metres");
+        }
+    }
+    let img = Gray::load(&a.image).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let corners = detect_checkerboard(&img, cols, rows)
+        .map_err(|e| anyhow::anyhow!("{}: {e}", a.image.display()))?;
+    let mut doc = json!({ "corners": corners, "pattern": [cols, rows] });
+    if let Some(sq) = a.square {
+        let b = Board {
+            cols,
+            rows,
+            square: sq,
+        };
+        let pts: Vec<[f64; 3]> = b.corners().iter().map(|p| [p.x, p.y, p.z]).collect();
+        doc["board"] = json!(b);
+        doc["target_points"] = json!(pts);
+    }
+    crate::cli::emit(json_out, &doc, || {
+        let mut s = format!(
+            "{} inner corners ({cols}x{rows}) in board order:\n",
+            corners.len()
+        );
+        for (k, c) in corners.iter().enumerate() {
+            s += &format!("{k:3}: {:.3} {:.3}\n", c[0], c[1]);
+        }
+        s.trim_end().to_string()
+    });
+    Ok(())
+}
+
+fn intrinsics(a: &IntrinsicsArgs, json_out: bool) -> anyhow::Result<()> {
+    let (cols, rows) = parse_pattern(&a.pattern)?;
+    if !(a.square.is_finite() && a.square > 0.0) {
+        bail!("--square {}: must be a positive size in metres", a.square);
+    }
+    let board = Board {
+        cols,
+        rows,
+        square: a.square,
+    };
+    let mut views = Vec::new();
+    let mut used = Vec::new();
+    let mut skipped = Vec::new();
+    let mut size: Option<(usize, usize)> = None;
+    for p in &a.images {
+        let img = Gray::load(p).map_err(|e| anyhow::anyhow!("{e}"))?;
+        if let Some(s) = size {
+            if s != (img.width, img.height) {
+                bail!(
+                    "{}: image is {}x{}, the first image is {}x{}",
+                    p.display(),
+                    img.width,
+                    img.height,
+                    s.0,
+                    s.1
+                );
+            }
+        }
+        size = Some((img.width, img.height));
+        match detect_checkerboard(&img, cols, rows) {
+            Ok(c) => {
+                views.push(c);
+                used.push(p.display().to_string());
+            }
+            Err(e) => {
+                tracing::warn!("{}: skipped: {e}", p.display());
+                skipped.push(json!({ "image": p.display().to_string(), "reason": e.to_string() }));
+            }
+        }
+    }
+    if views.len() < 3 {
+        bail!(
+            "board {cols}x{rows} found in {} of {} images, at least 3 are needed",
+            views.len(),
+            a.images.len()
+        );
+    }
+    let r = calib::intrinsics::calibrate(&board, &views).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mut k = r.intrinsics.clone();
+    if let Some((w, h)) = size {
+        k.width = Some(w as u32);
+        k.height = Some(h as u32);
+    }
+    let per: Vec<Value> = used
+        .iter()
+        .zip(&r.view_rms_px)
+        .map(|(i, e)| json!({ "image": i, "rms_px": e }))
+        .collect();
+    let doc = json!({
+        "intrinsics": k,
+        "std": { "fx": r.std_devs[0], "fy": r.std_devs[1], "cx": r.std_devs[2], "cy": r.std_devs[3], "distortion": &r.std_devs[4..9] },
+        "rms_px": r.rms_px,
+        "views": per,
+        "skipped": skipped,
+    });
+    crate::cli::emit(json_out, &doc, || {
+        format!(
+            "fx {:.2} fy {:.2} cx {:.2} cy {:.2} distortion {:?}\nreprojection RMS {:.3} px over {} images ({} skipped)",
+            k.fx, k.fy, k.cx, k.cy, k.distortion, r.rms_px, used.len(), skipped.len()
+        )
+    });
+    Ok(())
+}
+
+pub fn run(cmd: &CalibCommand, json: bool) -> anyhow::Result<()> {
+    match cmd {
+        CalibCommand::Handeye(a) => handeye(a, json),
+        CalibCommand::Detect(a) => detect(a, json),
+        CalibCommand::Intrinsics(a) => intrinsics(a, json),
+    }
 }
