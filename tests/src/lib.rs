@@ -1,1 +1,187 @@
-//! placeholder
+//! Helpers for the end-to-end tests: an emulated UR5e controller (`sim::controller`) on its own
+//! loopback address with ephemeral ports, the cell's control interface (`drivers::ur`)
+//! connected to it, and a TCP proxy whose connections a test can cut.
+
+use drivers::ur::control::{ControlConfig, UrControl};
+use drivers::ur::dashboard::{DashboardClient, StartupOptions};
+use programs::robot::Robot;
+use sim::controller::{
+    robot_mode, ArmKinematics, ChainKinematics, ContactMonitor, Emulator, EmulatorConfig,
+    EmulatorHandle,
+};
+use std::net::{IpAddr, Ipv4Addr, SocketAddr};
+use std::path::Path;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::watch;
+
+/// The UR5e description shared with the project (`../shared`, beside the checkout).
+pub const UR5E_URDF: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../../shared/robots/ur_description/ur5e.urdf"
+);
+
+/// `127.0.0.<octet>`: each test uses its own address so tests run in parallel.
+pub fn loopback(octet: u8) -> IpAddr {
+    IpAddr::V4(Ipv4Addr::new(127, 0, 0, octet))
+}
+
+/// The UR5e robot model (URDF root `base_link`).
+pub fn ur5e_robot() -> Robot {
+    Robot::from_urdf_file(Path::new(UR5E_URDF), &Default::default()).expect("UR5e URDF loads")
+}
+
+/// Emulator kinematics: the chain `base` → `tool0` of the UR5e.
+pub fn ur5e_kinematics() -> ChainKinematics {
+    ChainKinematics::from_urdf_file(Path::new(UR5E_URDF)).expect("UR5e chain base->tool0")
+}
+
+/// Options for [`start_emulator`].
+pub struct EmuOptions {
+    pub octet: u8,
+    /// Robot mode at start (a real controller boots in POWER_OFF).
+    pub start_mode: i32,
+    pub initial_q: Option<[f64; 6]>,
+    /// Delay before a protective stop may be unlocked (real robot: 5 s).
+    pub unlock_delay_s: f64,
+    pub monitor: Option<Box<dyn ContactMonitor>>,
+}
+
+impl EmuOptions {
+    pub fn new(octet: u8) -> Self {
+        EmuOptions {
+            octet,
+            start_mode: robot_mode::POWER_OFF,
+            initial_q: None,
+            unlock_delay_s: 5.0,
+            monitor: None,
+        }
+    }
+}
+
+/// Starts an emulated UR5e on `127.0.0.<octet>`, every server on an ephemeral port.
+pub async fn start_emulator(opts: EmuOptions) -> EmulatorHandle {
+    let mut cfg = EmulatorConfig::ephemeral(loopback(opts.octet));
+    cfg.controller.start_mode = opts.start_mode;
+    cfg.controller.unlock_delay_s = opts.unlock_delay_s;
+    if let Some(q) = opts.initial_q {
+        cfg.controller.initial_q = q;
+    }
+    let kin: Box<dyn ArmKinematics> = Box::new(ur5e_kinematics());
+    Emulator::start(cfg, kin, opts.monitor)
+        .await
+        .expect("emulator starts on loopback")
+}
+
+/// Control configuration for the emulator's RTDE (`rtde_addr`) and secondary script port
+/// (30002, the second script address), with a given watchdog timeout.
+pub fn control_config(h: &EmulatorHandle, watchdog: Duration) -> ControlConfig {
+    let mut c = ControlConfig::new(&h.rtde_addr.ip().to_string());
+    c.rtde.addr = h.rtde_addr.to_string();
+    c.script_addr = h.script_addrs[1].to_string();
+    c.watchdog_timeout = watchdog;
+    c
+}
+
+/// Dashboard client connected to the emulator.
+pub async fn dashboard(h: &EmulatorHandle) -> DashboardClient {
+    DashboardClient::connect(&h.dashboard_addr.to_string(), Duration::from_secs(2))
+        .await
+        .expect("dashboard connects")
+}
+
+/// The whole bring-up: dashboard `startup()`, RTDE control connection, control program sent
+/// to the script port and running.
+pub async fn bring_up(h: &EmulatorHandle, cfg: ControlConfig) -> (UrControl, DashboardClient) {
+    let mut d = dashboard(h).await;
+    d.startup(&StartupOptions {
+        poll_interval: Duration::from_millis(20),
+        ..Default::default()
+    })
+    .await
+    .expect("startup");
+    let ctl = UrControl::connect(cfg).await.expect("control connects");
+    ctl.start_program().await.expect("control program runs");
+    (ctl, d)
+}
+
+/// Polls `f` on the emulator's ground-truth state until it holds or `timeout` passes; returns
+/// the time it took.
+pub async fn wait_state(
+    h: &EmulatorHandle,
+    timeout: Duration,
+    what: &str,
+    f: impl Fn(&sim::controller::RobotState) -> bool,
+) -> Duration {
+    let t0 = Instant::now();
+    loop {
+        let s = h.state();
+        if f(&s) {
+            return t0.elapsed();
+        }
+        if t0.elapsed() > timeout {
+            panic!("timed out after {timeout:?} waiting for {what}; last state: q={:?} qd={:?} robot_mode={} safety_mode={} runtime_state={} out_int[24..30]={:?}",
+                s.actual_q, s.actual_qd, s.robot_mode, s.safety_mode, s.runtime_state, &s.output_int[24..30]);
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+}
+
+/// Largest |a_k - b_k|.
+pub fn max_abs_diff(a: &[f64; 6], b: &[f64; 6]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+/// A TCP proxy on loopback that forwards to `target` and can cut every open connection
+/// (as a pulled cable or a crashed switch would). New connections are accepted after a cut.
+pub struct CutProxy {
+    pub addr: SocketAddr,
+    cut: watch::Sender<u64>,
+    accept: tokio::task::JoinHandle<()>,
+}
+
+impl CutProxy {
+    pub async fn start(bind: IpAddr, target: SocketAddr) -> CutProxy {
+        let l = TcpListener::bind((bind, 0)).await.expect("proxy binds");
+        let addr = l.local_addr().expect("proxy address");
+        let (cut, rx) = watch::channel(0u64);
+        let rx = Arc::new(rx);
+        let accept = tokio::spawn(async move {
+            while let Ok((client, _)) = l.accept().await {
+                let mut rx = (*rx).clone();
+                rx.mark_unchanged();
+                tokio::spawn(async move {
+                    let Ok(server) = TcpStream::connect(target).await else {
+                        return;
+                    };
+                    let _ = client.set_nodelay(true);
+                    let _ = server.set_nodelay(true);
+                    let (mut cr, mut cw) = client.into_split();
+                    let (mut sr, mut sw) = server.into_split();
+                    tokio::select! {
+                        _ = tokio::io::copy(&mut cr, &mut sw) => {}
+                        _ = tokio::io::copy(&mut sr, &mut cw) => {}
+                        _ = rx.changed() => {}
+                    }
+                    // dropping both halves closes both sockets
+                });
+            }
+        });
+        CutProxy { addr, cut, accept }
+    }
+
+    /// Closes every connection open now.
+    pub fn cut(&self) {
+        self.cut.send_modify(|n| *n += 1);
+    }
+}
+
+impl Drop for CutProxy {
+    fn drop(&mut self) {
+        self.accept.abort();
+    }
+}

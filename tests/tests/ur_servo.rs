@@ -1,0 +1,177 @@
+//! A 10 s servo stream (`servoj` at 500 Hz from `drivers::ur::stream`) of a smooth joint
+//! trajectory against the emulated UR5e over loopback TCP: the path the robot actually took
+//! (RTDE `actual_q`) matches the commanded one.
+
+use cell_e2e::*;
+use drivers::ur::control::{seq_reached, ServoParams};
+use drivers::ur::stream::{stream_trajectory, JointTrajectory, StreamOptions};
+use std::f64::consts::PI;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+/// Smooth, at rest at both ends: q0 + A·sin²(πt/T) + B·sin(4πt/T)·sin²(πt/T).
+fn trajectory(q0: [f64; 6], duration: f64, dt: f64) -> JointTrajectory {
+    let a = [0.5, -0.3, 0.4, 0.3, -0.4, 0.6];
+    let b = [0.1, 0.05, -0.1, 0.1, 0.1, -0.1];
+    let n = (duration / dt).round() as usize;
+    let q = (0..=n)
+        .map(|i| {
+            let t = i as f64 * dt;
+            let s2 = (PI * t / duration).sin().powi(2);
+            let w = (4.0 * PI * t / duration).sin();
+            std::array::from_fn(|k| q0[k] + a[k] * s2 + b[k] * w * s2)
+        })
+        .collect();
+    JointTrajectory::new(dt, q).unwrap()
+}
+
+/// Distance (max-abs over joints) from `p` to the segment `a`–`b` (projection in joint space).
+fn segment_distance(p: &[f64; 6], a: &[f64; 6], b: &[f64; 6]) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for k in 0..6 {
+        num += (p[k] - a[k]) * (b[k] - a[k]);
+        den += (b[k] - a[k]).powi(2);
+    }
+    let t = if den > 0.0 {
+        (num / den).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let c: [f64; 6] = std::array::from_fn(|k| a[k] + t * (b[k] - a[k]));
+    max_abs_diff(p, &c)
+}
+
+/// Largest distance from a point of `from` to the polyline `to`, searching `to` forward only
+/// (both are traversed in order) within `window` segments of the previous match. The polyline
+/// makes the measure independent of the sampling (packages the recorder did not see).
+fn monotone_path_error(from: &[[f64; 6]], to: &[[f64; 6]], window: usize) -> f64 {
+    let mut j = 0usize;
+    let mut worst = 0.0f64;
+    for p in from {
+        let end = (j + window).min(to.len() - 1);
+        let (mut best, mut best_j) = (max_abs_diff(p, &to[j]), j);
+        for jj in j..end {
+            let d = segment_distance(p, &to[jj], &to[jj + 1]);
+            if d < best {
+                best = d;
+                best_j = jj;
+            }
+        }
+        j = best_j;
+        worst = worst.max(best);
+    }
+    worst
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ten_second_servo_stream_follows_the_commanded_path() {
+    let h = start_emulator(EmuOptions::new(71)).await;
+    let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
+    let q0 = ctl.rtde().latest().data.target_q;
+    let traj = trajectory(q0, 10.0, 0.002);
+    assert_eq!(traj.q.len(), 5001);
+
+    // record the actual joints through RTDE while streaming
+    let rec: Arc<Mutex<Vec<(f64, [f64; 6])>>> = Arc::default();
+    let done = Arc::new(AtomicBool::new(false));
+    let recorder = {
+        let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe());
+        tokio::spawn(async move {
+            while !done.load(Ordering::Acquire) {
+                if rx.changed().await.is_err() {
+                    break;
+                }
+                let s = rx.borrow_and_update().data;
+                rec.lock().unwrap().push((s.timestamp, s.actual_q));
+            }
+        })
+    };
+    let servo = ctl
+        .servo(ServoParams::default())
+        .await
+        .expect("servo starts");
+    // hold the last sample for 0.6 s so the robot settles on it (servoj follows with a
+    // time constant of about lookahead·300/gain = 0.1 s)
+    let opts = StreamOptions {
+        hold_cycles: 300,
+        ..Default::default()
+    };
+    let (servo, res) = stream_trajectory(servo, traj.clone(), opts).await;
+    let report = match res {
+        Ok(r) => r,
+        Err((e, r)) => panic!("stream ended early: {e}; {r:?}"),
+    };
+    eprintln!("stream report: {report:?}");
+    tokio::time::sleep(Duration::from_millis(20)).await;
+    let stop = servo.stop(4.0).await.unwrap();
+    let mut rx = ctl.subscribe();
+    tokio::time::timeout(
+        Duration::from_secs(1),
+        rx.wait_for(|s| seq_reached(s.data.ack_seq, stop)),
+    )
+    .await
+    .expect("stop acknowledged")
+    .unwrap();
+    done.store(true, Ordering::Release);
+    recorder.await.unwrap();
+
+    // every deadline was written or counted as missed (a loaded machine skips some)
+    assert!(
+        report.cycles + report.missed_cycles >= 5301,
+        "{} setpoints written, {} missed",
+        report.cycles,
+        report.missed_cycles
+    );
+    assert!(report.error.is_none());
+    let rec = rec.lock().unwrap().clone();
+    // state packages seen by the recorder (500 Hz; it may miss some on a loaded machine)
+    assert!(rec.len() > 2500, "{} state packages recorded", rec.len());
+    let actual: Vec<[f64; 6]> = rec.iter().map(|r| r.1).collect();
+    // path error both ways: every point the robot passed lies near the commanded path, and
+    // every commanded point was passed near (so the whole path was covered)
+    let e_actual = monotone_path_error(&actual, &traj.q, 250);
+    let e_cover = monotone_path_error(&traj.q, &actual, 250);
+    eprintln!("path error: actual→commanded {e_actual:e} rad, commanded→actual {e_cover:e} rad");
+    // bound: 2 mrad (0.11°) on every joint, at joint speeds up to 0.3 rad/s
+    assert!(
+        e_actual < 2e-3,
+        "actual path off the commanded one by {e_actual:e} rad"
+    );
+    assert!(
+        e_cover < 2e-3,
+        "commanded path not covered: {e_cover:e} rad"
+    );
+    // ends where commanded, at rest
+    let s = h.state();
+    let end = *traj.q.last().unwrap();
+    assert!(
+        max_abs_diff(&s.actual_q, &end) < 1e-4,
+        "{:?} vs {end:?}",
+        s.actual_q
+    );
+    assert!(s.actual_qd.iter().all(|v| v.abs() < 1e-6));
+    // the robot applied the setpoints as they came (time lag from the lookahead only):
+    // the largest excursion of joint 0 happens within 0.25 s of the commanded one
+    let t_peak_cmd = traj
+        .q
+        .iter()
+        .enumerate()
+        .max_by(|a, b| (a.1[0]).total_cmp(&b.1[0]))
+        .unwrap()
+        .0 as f64
+        * 0.002;
+    let i_peak = (0..rec.len())
+        .max_by(|&a, &b| rec[a].1[0].total_cmp(&rec[b].1[0]))
+        .unwrap();
+    let t_start = rec
+        .iter()
+        .find(|r| max_abs_diff(&r.1, &q0) > 1e-7)
+        .expect("robot moved")
+        .0;
+    let lag = rec[i_peak].0 - t_start - t_peak_cmd;
+    eprintln!("peak lag {lag:.4} s");
+    assert!((-0.05..0.25).contains(&lag), "peak lag {lag} s");
+    ctl.close().await;
+    h.shutdown();
+}
