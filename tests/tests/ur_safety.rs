@@ -64,18 +64,25 @@ async fn watchdog_stops_the_robot_when_the_writer_pauses() {
         "the program keeps running, only motion stops"
     );
     // no command is taken while the watchdog is stale
-    match ctl.move_j(h.state().actual_q, 1.0, 0.5).await {
+    let q_rest = h.state().actual_q;
+    let mut stale_target = q_rest;
+    stale_target[0] -= 0.3;
+    match ctl.move_j(stale_target, 1.0, 0.5).await {
         Err(ControlError::NotAcknowledged { .. }) | Err(ControlError::WatchdogStopped(_)) => {}
         other => panic!("command taken with a stale watchdog: {other:?}"),
     }
-    // the robot stays at rest
-    let q_rest = h.state().actual_q;
     tokio::time::sleep(Duration::from_millis(100)).await;
     assert!(max_abs_diff(&h.state().actual_q, &q_rest) < 1e-12);
 
-    // writes resume: reset clears the latch and the robot moves again
+    // writes resume: the refused command is never executed later
     ctl.pause_watchdog(false);
-    tokio::time::sleep(Duration::from_millis(30)).await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert!(
+        max_abs_diff(&h.state().actual_q, &q_rest) < 1e-12,
+        "a refused command ran after the watchdog resumed: {:?}",
+        h.state().actual_q
+    );
+    // reset clears the latch and the robot moves again
     let m = ctl.reset().await.expect("reset after the watchdog stop");
     ctl.wait(&m, Duration::from_secs(1)).await.unwrap();
     assert_eq!(ctl.status().script_state, ScriptState::Idle);
