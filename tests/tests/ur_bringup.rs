@@ -188,6 +188,10 @@ async fn each_control_command_against_the_emulator() {
         s.actual_qd[0] > 0.999
     })
     .await;
+    assert!(
+        !drivers::ur::control::seq_reached(ctl.rtde().latest().data.done_seq, m.seq),
+        "the long move is still running when the stop is sent"
+    );
     let stop_acc = 5.0;
     let stop = ctl.stop_j(stop_acc).await.expect("stop_j acknowledged");
     let took = wait_state(&h, Duration::from_secs(2), "robot at rest", |s| {
@@ -202,7 +206,6 @@ async fn each_control_command_against_the_emulator() {
     assert!(far[0] - q_stop[0] > 0.5, "stopped at {:?}", q_stop);
     // the interrupted move never completes
     assert_eq!(ctl.status().script_state, ScriptState::Idle);
-    let _ = m;
     // and the robot takes new commands afterwards
     let m = ctl.move_j(goal, 3.0, 1.5).await.unwrap();
     ctl.wait(&m, Duration::from_secs(10)).await.unwrap();
