@@ -10,6 +10,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
+/// (controller timestamp s, actual_q rad) from one RTDE package.
+type Sample = (f64, [f64; 6]);
+
 /// Smooth, at rest at both ends: q0 + A·sin²(πt/T) + B·sin(4πt/T)·sin²(πt/T).
 fn trajectory(q0: [f64; 6], duration: f64, dt: f64) -> JointTrajectory {
     let a = [0.5, -0.3, 0.4, 0.3, -0.4, 0.6];
@@ -73,7 +76,7 @@ async fn ten_second_servo_stream_follows_the_commanded_path() {
     assert_eq!(traj.q.len(), 5001);
 
     // record the actual joints through RTDE while streaming
-    let rec: Arc<Mutex<Vec<(f64, [f64; 6])>>> = Arc::default();
+    let rec: Arc<Mutex<Vec<Sample>>> = Arc::default();
     let done = Arc::new(AtomicBool::new(false));
     let recorder = {
         let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe());
