@@ -1,0 +1,187 @@
+//! `cell robot check CELL.toml --configs CONFIGS.json` end to end with the project's UR5e.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const UR5E: &str = concat!(
+    env!("CARGO_MANIFEST_DIR"),
+    "/../assets/robots/ur5e/ur5e.urdf"
+);
+
+fn dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cli-robot-check-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn cell_toml(d: &Path) -> PathBuf {
+    // At q = 0 the forearm runs along +x from x = 0.425 to 0.817 at z = 0.1625: the box sits on it.
+    let text = format!(
+        r#"[robot]
+urdf = "{UR5E}"
+base_link = "base_link"
+flange_link = "tool0"
+
+[[obstacles]]
+name = "box"
+box = [0.1, 0.1, 0.1]
+pose = {{ translation = [0.6, 0.0, 0.17], rotation = [0, 0, 0, 1] }}
+
+[[obstacles]]
+name = "table"
+box = [1.2, 1.2, 0.05]
+pose = {{ translation = [0.0, 0.0, -0.03], rotation = [0, 0, 0, 1] }}
+"#
+    );
+    let p = d.join("cell.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        out.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn json_results_for_free_and_colliding_configs() {
+    let d = dir("ok");
+    let cell = cell_toml(&d);
+    let configs = d.join("configs.json");
+    std::fs::write(
+        &configs,
+        r#"{ "joints": [[0, -1.5707963, 0, -1.5707963, 0, 0], [0, 0, 0, 0, 0, 0], [0, -1.5707963, 2.9, 0, 0, 0]] }"#,
+    )
+    .unwrap();
+    let acm = d.join("acm.json");
+    let (code, out, err) = run(&[
+        "robot",
+        "check",
+        cell.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+        "--json",
+        "--acm-samples",
+        "2000",
+        "--acm",
+        acm.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).expect("one JSON document");
+    let r = v["results"].as_array().unwrap();
+    assert_eq!(r.len(), 3);
+    assert!(v["seconds"].as_f64().unwrap() >= 0.0);
+    // Upright: free, with a positive clearance.
+    assert_eq!(r[0]["collision"], false);
+    assert!(r[0]["min_distance"].as_f64().unwrap() > 0.0);
+    assert_eq!(r[0]["pairs"].as_array().unwrap().len(), 0);
+    // Stretched out: the forearm goes through the box.
+    assert_eq!(r[1]["collision"], true);
+    assert_eq!(r[1]["min_distance"], 0.0);
+    assert_eq!(r[1]["pairs"], serde_json::json!([["forearm_link", "box"]]));
+    // Folded elbow: self collision.
+    assert_eq!(r[2]["collision"], true);
+    assert!(r[2]["pairs"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|p| p[1] != "box" && p[1] != "table"));
+    // The sampled matrix was cached, and a second run loads it and answers the same.
+    assert!(acm.exists());
+    let (code2, out2, _) = run(&[
+        "robot",
+        "check",
+        cell.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+        "--json",
+        "--acm",
+        acm.to_str().unwrap(),
+    ]);
+    assert_eq!(code2, 0);
+    let v2: serde_json::Value = serde_json::from_str(&out2).unwrap();
+    assert_eq!(v2["results"], v["results"]);
+
+    // Human-readable form.
+    let (code, out, _) = run(&[
+        "robot",
+        "check",
+        cell.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+        "--acm",
+        acm.to_str().unwrap(),
+    ]);
+    assert_eq!(code, 0);
+    assert!(
+        out.contains("config 1: COLLISION: forearm_link / box"),
+        "{out}"
+    );
+    assert!(out.contains("config 0: free, clearance"), "{out}");
+}
+
+#[test]
+fn bad_configs_are_clear_errors() {
+    let d = dir("bad");
+    let cell = cell_toml(&d);
+    let configs = d.join("short.json");
+    std::fs::write(&configs, r#"{ "joints": [[0, 0, 0, 0, 0, 0], [0, 0, 0]] }"#).unwrap();
+    let (code, _, err) = run(&[
+        "robot",
+        "check",
+        cell.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+        "--acm-samples",
+        "0",
+    ]);
+    assert_eq!(code, 1);
+    assert!(
+        err.contains("short.json") && err.contains("joints[1]") && err.contains("expected 6"),
+        "{err}"
+    );
+
+    std::fs::write(&configs, r#"{ "joints": [[0, 0, "x", 0, 0, 0]] }"#).unwrap();
+    let (code, _, err) = run(&[
+        "robot",
+        "check",
+        cell.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+        "--acm-samples",
+        "0",
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("short.json:1:"), "{err}");
+
+    let (code, _, err) = run(&[
+        "robot",
+        "check",
+        cell.to_str().unwrap(),
+        "--configs",
+        "/nonexistent/c.json",
+        "--acm-samples",
+        "0",
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("/nonexistent/c.json"), "{err}");
+
+    let (code, _, err) = run(&[
+        "robot",
+        "check",
+        cell.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+        "--tool",
+        "gun",
+    ]);
+    assert_eq!(code, 1);
+    assert!(err.contains("gun"), "{err}");
+}
