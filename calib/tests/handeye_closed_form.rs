@@ -178,6 +178,9 @@ fn pairs_refinement_exact_and_not_worse_than_closed_form() {
             sum_ref += pose_error(&r.camera, &s.camera).0;
             sum_cf += pose_error(&sol.camera, &s.camera).0;
         }
-        assert!(sum_ref <= 1.1 * sum_cf, "{setup:?}: refined {sum_ref} closed form {sum_cf}");
+        assert!(
+            sum_ref <= 1.1 * sum_cf,
+            "{setup:?}: refined {sum_ref} closed form {sum_cf}"
+        );
     }
 }

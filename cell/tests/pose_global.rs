@@ -38,7 +38,7 @@ fn part(name: &str, mesh: &cell::pose::mesh::Mesh, syms: Vec<Isometry3<f64>>) ->
 }
 
 #[test]
-#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see docs/bench/pose.md)"]
+#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see BENCHMARKS.md)"]
 fn global_registration_finds_parts_from_scratch() {
     let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
     for (name, mesh) in [
@@ -82,7 +82,7 @@ fn global_registration_finds_parts_from_scratch() {
 }
 
 #[test]
-#[ignore = "known failure: a wrong global hypothesis (block on the plate) passes the fitness/coverage thresholds; verification needs a free-space check (see docs/bench/pose.md)"]
+#[ignore = "known failure: a wrong global hypothesis (block on the plate) passes the fitness/coverage thresholds; verification needs a free-space check (see BENCHMARKS.md)"]
 fn absent_part_is_not_found() {
     let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
     let block = synth::featured_block();
@@ -115,7 +115,7 @@ fn absent_part_is_not_found() {
 }
 
 #[test]
-#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see docs/bench/pose.md)"]
+#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see BENCHMARKS.md)"]
 fn symmetric_part_is_found_not_ambiguous() {
     let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
     let panel = synth::curved_panel();
@@ -149,7 +149,7 @@ fn symmetric_part_is_found_not_ambiguous() {
 }
 
 #[test]
-#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see docs/bench/pose.md)"]
+#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see BENCHMARKS.md)"]
 fn several_parts_and_instances() {
     let t_camera_table = synth::camera_oblique(0.65, 0.5, -1.2);
     let block = synth::featured_block();

@@ -35,7 +35,7 @@ fn client_ratios(q: &[Vec<f64>], dt: f64, vmax: &[f64], amax: &[f64]) -> (f64, f
 fn single_joint_trapezoid_and_triangle() {
     for &(d, v, a) in &[
         (2.0, 1.0, 2.0),
-        (1.0, 3.14, 1.0),
+        (1.0, 3.25, 1.0),
         (0.3, 2.0, 5.0),
         (3.0, 0.5, 10.0),
     ] {

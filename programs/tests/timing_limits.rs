@@ -2,6 +2,9 @@
 //! them (finite differences of the positions), the motion starts and ends at rest exactly at the
 //! first and last waypoint, and bad input gives a clear error instead of a panic.
 
+// Joint loops index several arrays in step; an index reads clearer than zips here.
+#![allow(clippy::needless_range_loop)]
+
 use programs::timing::{time_waypoints, JointLimits, JointSpline, TimingError, TimingOptions};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -1,5 +1,5 @@
 //! placeholder
-pub mod parts;
 pub mod controller;
+pub mod parts;
 pub mod sensors;
 pub mod world;

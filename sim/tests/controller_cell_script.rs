@@ -1,6 +1,9 @@
 //! The project's own control program (`drivers/scripts/cell_control.script`) runs in the
 //! emulator's interpreter: MOVE_J through the registers, acknowledgements, watchdog stop.
 
+// Joint loops index several arrays in step; an index reads clearer than zips here.
+#![allow(clippy::needless_range_loop)]
+
 use drivers::ur::control::ControlConfig;
 use sim::controller::{robot_mode, runtime_state, ChainKinematics, Controller, ControllerConfig};
 use std::time::Duration;

@@ -1,6 +1,9 @@
 //! The controller cycle without sockets: movej accuracy and limits, movel straightness,
 //! servoj tracking, speed slider, protective stop on contact, joint-limit fault.
 
+// Joint loops index several arrays in step; an index reads clearer than zips here.
+#![allow(clippy::needless_range_loop)]
+
 use sim::controller::script::builtins::pose_to_iso;
 use sim::controller::{
     robot_mode, runtime_state, safety_mode, ArmKinematics, BoxContactMonitor, ChainKinematics,

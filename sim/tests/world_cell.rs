@@ -1,5 +1,8 @@
 //! The rapier cell built from the demo cell description.
 
+// The UR "home" pose is written as the teach-pendant value, not as π/2.
+#![allow(clippy::approx_constant)]
+
 use cell_types::cell::CellDescription;
 use nalgebra::{Isometry3, Point3};
 use sim::world::World;

@@ -74,7 +74,10 @@ pub fn init_logging(verbose: u8) {
     };
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
 }
 
 pub fn run(cli: Cli) -> anyhow::Result<()> {
@@ -93,7 +96,10 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
 /// Print a JSON document (with `--json`) or the human-readable text.
 pub fn emit(json: bool, doc: &serde_json::Value, text: impl FnOnce() -> String) {
     if json {
-        println!("{}", serde_json::to_string_pretty(doc).expect("a JSON value always serializes"));
+        println!(
+            "{}",
+            serde_json::to_string_pretty(doc).expect("a JSON value always serializes")
+        );
     } else {
         println!("{}", text());
     }

@@ -143,7 +143,7 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
     if let Some(l) = &args.layers {
         config.layers = parse_layers(l)?;
     }
-    if !(args.spacing > 0.0) || !(args.voxel >= 0.0) {
+    if args.spacing.is_nan() || args.spacing <= 0.0 || args.voxel.is_nan() || args.voxel < 0.0 {
         bail!("--spacing must be positive and --voxel non-negative");
     }
     config.spacing = args.spacing;

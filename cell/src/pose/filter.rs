@@ -114,8 +114,8 @@ pub fn voxel_downsample(cloud: &PointCloud, voxel: f64) -> PointCloud {
             let mut sc = [0.0f64; 3];
             for &(_, i) in &keyed[a..b] {
                 let i = i as usize;
-                for k in 0..3 {
-                    s[k] += cloud.points[i][k] as f64;
+                for (acc, &v) in s.iter_mut().zip(&cloud.points[i]) {
+                    *acc += v as f64;
                 }
                 if let Some(nn) = normals {
                     for k in 0..3 {

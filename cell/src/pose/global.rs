@@ -304,14 +304,14 @@ pub fn register_global(model: &Model, scene: &Target, cfg: &GlobalConfig) -> Vec
                 let n = count_inliers(&t);
                 if n >= 3 {
                     local.push((n, t));
-                    local.sort_by(|a, b| b.0.cmp(&a.0));
+                    local.sort_by_key(|h| std::cmp::Reverse(h.0));
                     local.truncate(32);
                 }
             }
             local
         })
         .collect();
-    found.sort_by(|a, b| b.0.cmp(&a.0));
+    found.sort_by_key(|h| std::cmp::Reverse(h.0));
     // Refit each on all its inliers, then keep distinct poses.
     let mut out: Vec<Hypothesis> = Vec::new();
     for (_, t) in found.into_iter().take(256) {

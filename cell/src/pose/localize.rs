@@ -132,7 +132,7 @@ impl Part {
         symmetries: Vec<Isometry3<f64>>,
         config: PartConfig,
     ) -> Result<Self, LocalizeError> {
-        if !(config.spacing > 0.0) {
+        if config.spacing.is_nan() || config.spacing <= 0.0 {
             return Err(LocalizeError::Config(format!(
                 "spacing must be positive, got {}",
                 config.spacing
@@ -184,7 +184,7 @@ pub fn localize(
     let starts: Vec<Isometry3<f64>> = match init {
         Some(t) => vec![*t],
         None => {
-            let feat_scene = if scene.cloud.len() > 0 {
+            let feat_scene = if !scene.cloud.is_empty() {
                 let mut c = filter::voxel_downsample(&scene.cloud, part.config.global.voxel);
                 estimate_normals(&mut c, 12, scene.view.viewpoint());
                 Target::from_cloud(&c)?

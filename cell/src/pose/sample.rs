@@ -33,7 +33,7 @@ pub fn sample_surface(
         total += mesh.triangle_area(i);
         cumulative.push(total);
     }
-    if !(total > 0.0) {
+    if total.is_nan() || total <= 0.0 {
         return Err(SampleError::NoArea);
     }
     let mut rng = ChaCha8Rng::seed_from_u64(seed);

@@ -219,9 +219,8 @@ impl MeshBvh {
         let mut tbest = tmax;
         let mut stack = [0u32; 64];
         let mut sp = 0;
-        if self.nodes[0].bb.hit(o, &inv_d, tbest).is_none() {
-            return None;
-        }
+        // A ray that misses the root box misses everything.
+        self.nodes[0].bb.hit(o, &inv_d, tbest)?;
         stack[sp] = 0;
         sp += 1;
         while sp > 0 {

@@ -334,7 +334,7 @@ pub fn parse(bytes: &[u8]) -> Result<PlyData, String> {
                     };
                     if let Some(ct) = p.list {
                         let c = take(ct)?;
-                        if !(c >= 0.0 && c < 1e6) {
+                        if !(0.0..1e6).contains(&c) {
                             return Err(format!("{} {idx}: bad list length {c}", el.name));
                         }
                         let mut v = Vec::with_capacity(c as usize);
