@@ -185,3 +185,67 @@ fn bad_configs_are_clear_errors() {
     assert_eq!(code, 1);
     assert!(err.contains("gun"), "{err}");
 }
+
+/// Each broken field of the cell description stops the command with exit code 1, a message
+/// naming the file, line, column and field, and nothing on stdout.
+#[test]
+fn broken_cell_description_fields_exit_1() {
+    let d = dir("badcell");
+    let good = std::fs::read_to_string(cell_toml(&d)).unwrap();
+    let configs = d.join("configs.json");
+    std::fs::write(&configs, r#"{ "joints": [[0, 0, 0, 0, 0, 0]] }"#).unwrap();
+    let cases: &[(&str, &str, &str)] = &[
+        (
+            "box = [0.1, 0.1, 0.1]",
+            "box = [0.1, 0.1]",
+            "cell.toml:8:7: obstacles[0].box: expected 3 numbers, got 2",
+        ),
+        (
+            "box = [1.2, 1.2, 0.05]",
+            "box = [1.2, 1.2, 0.0]",
+            "obstacles[1].box: expected 3 positive numbers",
+        ),
+        (
+            "rotation = [0, 0, 0, 1] }\n\n",
+            "rotation = [0, 0, 0, 0] }\n\n",
+            "obstacles[0].pose: rotation: quaternion has zero length",
+        ),
+        (
+            "flange_link = \"tool0\"",
+            "flange_link = \"tool0\"\nreach = 1.0",
+            "cell.toml:5:1: robot.reach: unknown field `reach`",
+        ),
+        (
+            "name = \"table\"",
+            "name = \"box\"",
+            "obstacles[1].name: duplicate name `box`",
+        ),
+        (
+            "box = [0.1, 0.1, 0.1]",
+            "sphere = \"big\"",
+            "obstacles[0].sphere: invalid type: string \"big\"",
+        ),
+        (
+            "urdf = \"",
+            "urdf = \"/nonexistent",
+            "cell.toml:2:8: robot.urdf: file not found",
+        ),
+    ];
+    for (from, to, want) in cases {
+        assert!(good.contains(from), "fixture lacks {from:?}");
+        let path = d.join("cell.toml");
+        std::fs::write(&path, good.replacen(from, to, 1)).unwrap();
+        let (code, out, err) = run(&[
+            "robot",
+            "check",
+            path.to_str().unwrap(),
+            "--configs",
+            configs.to_str().unwrap(),
+            "--acm-samples",
+            "0",
+        ]);
+        assert_eq!(code, 1, "{to}: {err}");
+        assert!(out.is_empty(), "{to}: printed {out}");
+        assert!(err.contains(want), "{to}:\n  got  {err}\n  want {want}");
+    }
+}

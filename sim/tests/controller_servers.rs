@@ -120,6 +120,12 @@ async fn dashboard_state_machine() {
     assert_eq!(d.cmd("programState").await, "PLAYING waiter");
     assert_eq!(d.cmd("pause").await, "Pausing program");
     assert_eq!(d.cmd("programState").await, "PAUSED waiter");
+    // The published state follows the dashboard reply within a control cycle or a few (more
+    // when the machine is loaded), as RTDE's runtime_state does on a real controller.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(2);
+    while h.state().runtime_state != runtime_state::PAUSED && std::time::Instant::now() < deadline {
+        tokio::time::sleep(std::time::Duration::from_millis(2)).await;
+    }
     assert_eq!(h.state().runtime_state, runtime_state::PAUSED);
     assert_eq!(d.cmd("play").await, "Starting program");
     assert_eq!(d.cmd("running").await, "Program running: true");
