@@ -360,25 +360,7 @@ fn attached_tool_collides_with_the_base_not_its_link() {
 
 #[test]
 fn convexity_decides_the_mesh_representation() {
-    let cube = TriMesh {
-        vertices: (0..8)
-            .map(|i| [(i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64])
-            .collect(),
-        triangles: vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ],
-    };
+    let cube = TriMesh::cuboid([0.0; 3], [1.0; 3]);
     assert_eq!(
         mesh_shape(cube.clone()).unwrap().mesh_repr,
         Some(MeshRepr::ConvexHull)

@@ -28,25 +28,7 @@ fn tmp(name: &str, bytes: &[u8]) -> PathBuf {
 
 /// The unit cube [0,1]^3 as 12 outward CCW triangles (corner i = x + 2y + 4z).
 fn cube() -> TriMesh {
-    TriMesh {
-        vertices: (0..8)
-            .map(|i| [(i & 1) as f64, ((i >> 1) & 1) as f64, ((i >> 2) & 1) as f64])
-            .collect(),
-        triangles: vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ],
-    }
+    TriMesh::cuboid([0.0; 3], [1.0; 3])
 }
 
 fn binary_stl(m: &TriMesh) -> Vec<u8> {

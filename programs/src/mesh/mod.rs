@@ -95,6 +95,39 @@ pub fn load_mesh(path: &Path, scale: [f64; 3]) -> Result<TriMesh, MeshError> {
 }
 
 impl TriMesh {
+    /// The axis-aligned box between `lo` and `hi`: 8 corners (corner i has x from bit 0, y from
+    /// bit 1, z from bit 2: `lo` where the bit is 0, `hi` where it is 1) and 12 outward,
+    /// counter-clockwise triangles.
+    pub fn cuboid(lo: [f64; 3], hi: [f64; 3]) -> TriMesh {
+        let vertices = (0..8)
+            .map(|i| {
+                [
+                    if i & 1 == 0 { lo[0] } else { hi[0] },
+                    if i & 2 == 0 { lo[1] } else { hi[1] },
+                    if i & 4 == 0 { lo[2] } else { hi[2] },
+                ]
+            })
+            .collect();
+        let triangles = vec![
+            [0, 2, 1],
+            [1, 2, 3],
+            [4, 5, 6],
+            [5, 7, 6],
+            [0, 1, 4],
+            [1, 5, 4],
+            [2, 6, 3],
+            [3, 6, 7],
+            [0, 4, 2],
+            [2, 4, 6],
+            [1, 3, 5],
+            [3, 7, 5],
+        ];
+        TriMesh {
+            vertices,
+            triangles,
+        }
+    }
+
     /// Check that every vertex is finite and every index refers to a vertex, and that there is
     /// at least one triangle.
     pub fn validate(&self, path: &Path) -> Result<(), MeshError> {

@@ -445,29 +445,7 @@ mod tests {
     use super::*;
 
     fn cube() -> TriMesh {
-        let mut m = TriMesh::default();
-        for z in [0.0, 1.0] {
-            for y in [0.0, 1.0] {
-                for x in [0.0, 1.0] {
-                    m.vertices.push([x, y, z]);
-                }
-            }
-        }
-        m.triangles = vec![
-            [0, 2, 1],
-            [1, 2, 3],
-            [4, 5, 6],
-            [5, 7, 6],
-            [0, 1, 4],
-            [1, 5, 4],
-            [2, 6, 3],
-            [3, 6, 7],
-            [0, 4, 2],
-            [2, 4, 6],
-            [1, 3, 5],
-            [3, 7, 5],
-        ];
-        m
+        TriMesh::cuboid([0.0; 3], [1.0; 3])
     }
 
     #[test]

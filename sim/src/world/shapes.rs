@@ -5,29 +5,7 @@ use programs::mesh::TriMesh;
 
 /// Axis-aligned box between `lo` and `hi`.
 pub fn cuboid_mesh(lo: [f64; 3], hi: [f64; 3]) -> TriMesh {
-    let mut m = TriMesh::default();
-    for i in 0..8 {
-        m.vertices.push([
-            if i & 1 == 0 { lo[0] } else { hi[0] },
-            if i & 2 == 0 { lo[1] } else { hi[1] },
-            if i & 4 == 0 { lo[2] } else { hi[2] },
-        ]);
-    }
-    m.triangles = vec![
-        [0, 2, 1],
-        [1, 2, 3],
-        [4, 5, 6],
-        [5, 7, 6],
-        [0, 1, 4],
-        [1, 5, 4],
-        [2, 6, 3],
-        [3, 6, 7],
-        [0, 4, 2],
-        [2, 4, 6],
-        [1, 3, 5],
-        [3, 7, 5],
-    ];
-    m
+    TriMesh::cuboid(lo, hi)
 }
 
 /// Box of full side lengths `size`, centred.
