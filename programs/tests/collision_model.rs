@@ -478,3 +478,43 @@ fn broad_phase_and_branch_and_bound_match_brute_force() {
         );
     }
 }
+
+/// The base bolted onto its table touches it in every configuration: sampling allows that pair
+/// (as "always"), while a moving link reaching into the table is still a collision.
+#[test]
+fn base_on_its_table_is_always_in_contact_and_allowed_by_sampling() {
+    let r = robot(OWN_UR5E);
+    let table = Obstacle {
+        name: "table".into(),
+        geometry: GeometrySpec::Box {
+            size: [1.2, 1.2, 0.05],
+        },
+        // Top face at z = 0, where the base stands.
+        pose: Isometry3::translation(0.0, 0.0, -0.025),
+    };
+    let mut m = CollisionModel::new(&r, &[table], &[]).unwrap();
+    let before = m.check(&UPRIGHT, &opts()).unwrap();
+    assert!(
+        before.pairs.contains(&pair("base_link", "table")),
+        "{:?}",
+        before.pairs
+    );
+    let sampled = m.sample_acm(&AcmSampling {
+        samples: 200,
+        seed: 3,
+        always_fraction: 0.95,
+    });
+    assert_eq!(sampled.reason("base_link", "table"), Some(Reason::Always));
+    assert!(!sampled.is_allowed("forearm_link", "table"));
+    m.allow(&sampled);
+    let upright = m.check(&UPRIGHT, &opts()).unwrap();
+    assert!(!upright.collision, "{:?}", upright.pairs);
+    // Shoulder lifted down by 90° past horizontal: the arm reaches into the table top.
+    let down = m.check(&[0.0, 0.6, 0.0, 0.0, 0.0, 0.0], &opts()).unwrap();
+    assert!(down.collision, "arm into the table must still collide");
+    assert!(
+        down.pairs.iter().all(|p| p[0] != "base_link"),
+        "{:?}",
+        down.pairs
+    );
+}

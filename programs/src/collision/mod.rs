@@ -17,7 +17,7 @@ pub mod shapes;
 pub use acm::{Acm, AcmEntry, AcmFile, Reason};
 pub use shapes::{BuiltShape, MeshRepr, ShapeCache};
 
-use crate::robot::{GeometrySpec, LinkId, Robot, RobotError};
+use crate::robot::{GeometrySpec, JointKind, LinkId, Robot, RobotError};
 use nalgebra::{Isometry3, Point3};
 use parry3d::math::Pose as PPose;
 use parry3d::shape::SharedShape;
@@ -559,6 +559,18 @@ impl CollisionModel {
     /// Find the robot self pairs that never, or nearly always (at least `always_fraction`),
     /// collide over random configurations within the joint limits (continuous or unlimited
     /// joints in [-π, π]), as MoveIt's setup assistant does. Deterministic for a seed.
+    /// Whether any non-fixed joint lies between the root and link `l`.
+    fn link_moves(&self, mut l: LinkId) -> bool {
+        while let Some(j) = self.robot.links[l].parent_joint {
+            let joint = &self.robot.joints[j];
+            if joint.kind != JointKind::Fixed {
+                return true;
+            }
+            l = joint.parent;
+        }
+        false
+    }
+
     pub fn sample_acm(&self, s: &AcmSampling) -> Acm {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(s.seed);
         let limits: Vec<(f64, f64)> = self
@@ -601,6 +613,20 @@ impl CollisionModel {
             }
         }
         let mut acm = Acm::new();
+        // A link that no joint moves (the base, bolted to its table) keeps one pose against the
+        // fixed obstacles: if it touches one in any sample it touches it in every one, as the
+        // setup assistant's "always in collision" pairs do for links among themselves.
+        if s.samples > 0 && !pl.poses.is_empty() {
+            for &(a, b) in &self.env_pairs {
+                let moved = match self.bodies[a].frame {
+                    BodyFrame::Link(l) => self.link_moves(l),
+                    BodyFrame::Fixed(_) => false,
+                };
+                if !moved && self.gap(&pl, a, b) <= 0.0 && self.pair_collides(&pl, a, b, 0.0) {
+                    acm.allow(&self.bodies[a].name, &self.bodies[b].name, Reason::Always);
+                }
+            }
+        }
         for (k, &(a, b)) in self.self_pairs.iter().enumerate() {
             let (na, nb) = (&self.bodies[a].name, &self.bodies[b].name);
             if counts[k] == 0 {
