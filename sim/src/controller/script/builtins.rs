@@ -24,6 +24,15 @@ pub fn iso_to_pose(t: &Isometry3<f64>) -> [f64; 6] {
     ]
 }
 
+/// Bound argument `i` as a pose; an optional argument left out is the zero pose.
+fn pose_arg(a: &[Option<Value>], i: usize) -> Result<[f64; 6], String> {
+    Ok(a[i]
+        .as_ref()
+        .map(|v| v.as_pose())
+        .transpose()?
+        .unwrap_or_default())
+}
+
 /// Binds positional and keyword arguments to `params`; `required` leading params must be given.
 pub fn bind(
     func: &str,
@@ -189,40 +198,20 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
         }
         "pose_trans" => {
             let a = bind(name, &["p_from", "p_from_to"], 2, args)?;
-            let p1 = a[0]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
-            let p2 = a[1]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
+            let p1 = pose_arg(&a, 0)?;
+            let p2 = pose_arg(&a, 1)?;
             Value::Pose(iso_to_pose(&(pose_to_iso(&p1) * pose_to_iso(&p2))))
         }
         "pose_inv" => {
             let a = bind(name, &["p_from"], 1, args)?;
-            let p = a[0]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
+            let p = pose_arg(&a, 0)?;
             Value::Pose(iso_to_pose(&pose_to_iso(&p).inverse()))
         }
         "pose_add" => {
             // translation added, rotation composed: R = R1 · R2 (URScript manual)
             let a = bind(name, &["p_1", "p_2"], 2, args)?;
-            let p1 = a[0]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
-            let p2 = a[1]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
+            let p1 = pose_arg(&a, 0)?;
+            let p2 = pose_arg(&a, 1)?;
             let (t1, t2) = (pose_to_iso(&p1), pose_to_iso(&p2));
             let iso = Isometry3::from_parts(
                 Translation3::from(t1.translation.vector + t2.translation.vector),
@@ -232,16 +221,8 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
         }
         "pose_sub" => {
             let a = bind(name, &["p_to", "p_from"], 2, args)?;
-            let p1 = a[0]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
-            let p2 = a[1]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
+            let p1 = pose_arg(&a, 0)?;
+            let p2 = pose_arg(&a, 1)?;
             let (t1, t2) = (pose_to_iso(&p1), pose_to_iso(&p2));
             let iso = Isometry3::from_parts(
                 Translation3::from(t1.translation.vector - t2.translation.vector),
@@ -251,45 +232,21 @@ pub fn call_pure(name: &str, args: &[(Option<String>, Value)]) -> Result<Option<
         }
         "pose_dist" => {
             let a = bind(name, &["p_from", "p_to"], 2, args)?;
-            let p1 = a[0]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
-            let p2 = a[1]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
+            let p1 = pose_arg(&a, 0)?;
+            let p2 = pose_arg(&a, 1)?;
             let d: f64 = (0..6).map(|i| (p1[i] - p2[i]).powi(2)).sum::<f64>().sqrt();
             Value::Float(d)
         }
         "point_dist" => {
             let a = bind(name, &["p_from", "p_to"], 2, args)?;
-            let p1 = a[0]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
-            let p2 = a[1]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
+            let p1 = pose_arg(&a, 0)?;
+            let p2 = pose_arg(&a, 1)?;
             Value::Float((0..3).map(|i| (p1[i] - p2[i]).powi(2)).sum::<f64>().sqrt())
         }
         "interpolate_pose" => {
             let a = bind(name, &["p_from", "p_to", "alpha"], 3, args)?;
-            let p1 = a[0]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
-            let p2 = a[1]
-                .as_ref()
-                .map(|v| v.as_pose())
-                .transpose()?
-                .unwrap_or_default();
+            let p1 = pose_arg(&a, 0)?;
+            let p2 = pose_arg(&a, 1)?;
             let s = num(&a, 2, 0.0)?;
             let (t1, t2) = (pose_to_iso(&p1), pose_to_iso(&p2));
             Value::Pose(iso_to_pose(&t1.lerp_slerp(&t2, s)))
