@@ -50,6 +50,19 @@ fn run(args: &[&str]) -> (i32, String, String) {
     )
 }
 
+/// `cell robot check CELL --configs CONFIGS --acm-samples 0` (allowed pairs: adjacent links only).
+fn check_adjacency_only(cell: &Path, configs: &Path) -> (i32, String, String) {
+    run(&[
+        "robot",
+        "check",
+        cell.to_str().unwrap(),
+        "--configs",
+        configs.to_str().unwrap(),
+        "--acm-samples",
+        "0",
+    ])
+}
+
 #[test]
 fn json_results_for_free_and_colliding_configs() {
     let d = dir("ok");
@@ -133,15 +146,7 @@ fn bad_configs_are_clear_errors() {
     let cell = cell_toml(&d);
     let configs = d.join("short.json");
     std::fs::write(&configs, r#"{ "joints": [[0, 0, 0, 0, 0, 0], [0, 0, 0]] }"#).unwrap();
-    let (code, _, err) = run(&[
-        "robot",
-        "check",
-        cell.to_str().unwrap(),
-        "--configs",
-        configs.to_str().unwrap(),
-        "--acm-samples",
-        "0",
-    ]);
+    let (code, _, err) = check_adjacency_only(&cell, &configs);
     assert_eq!(code, 1);
     assert!(
         err.contains("short.json") && err.contains("joints[1]") && err.contains("expected 6"),
@@ -149,27 +154,11 @@ fn bad_configs_are_clear_errors() {
     );
 
     std::fs::write(&configs, r#"{ "joints": [[0, 0, "x", 0, 0, 0]] }"#).unwrap();
-    let (code, _, err) = run(&[
-        "robot",
-        "check",
-        cell.to_str().unwrap(),
-        "--configs",
-        configs.to_str().unwrap(),
-        "--acm-samples",
-        "0",
-    ]);
+    let (code, _, err) = check_adjacency_only(&cell, &configs);
     assert_eq!(code, 1);
     assert!(err.contains("short.json:1:"), "{err}");
 
-    let (code, _, err) = run(&[
-        "robot",
-        "check",
-        cell.to_str().unwrap(),
-        "--configs",
-        "/nonexistent/c.json",
-        "--acm-samples",
-        "0",
-    ]);
+    let (code, _, err) = check_adjacency_only(&cell, Path::new("/nonexistent/c.json"));
     assert_eq!(code, 1);
     assert!(err.contains("/nonexistent/c.json"), "{err}");
 
@@ -235,15 +224,7 @@ fn broken_cell_description_fields_exit_1() {
         assert!(good.contains(from), "fixture lacks {from:?}");
         let path = d.join("cell.toml");
         std::fs::write(&path, good.replacen(from, to, 1)).unwrap();
-        let (code, out, err) = run(&[
-            "robot",
-            "check",
-            path.to_str().unwrap(),
-            "--configs",
-            configs.to_str().unwrap(),
-            "--acm-samples",
-            "0",
-        ]);
+        let (code, out, err) = check_adjacency_only(&path, &configs);
         assert_eq!(code, 1, "{to}: {err}");
         assert!(out.is_empty(), "{to}: printed {out}");
         assert!(err.contains(want), "{to}:\n  got  {err}\n  want {want}");
