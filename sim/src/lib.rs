@@ -1,5 +1,6 @@
 //! placeholder
 pub mod controller;
 pub mod parts;
+pub mod peripherals;
 pub mod sensors;
 pub mod world;

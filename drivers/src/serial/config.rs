@@ -65,6 +65,30 @@ impl PeripheralConfig {
         Ok(())
     }
 
+    /// The entry as `cell.toml` declares it (`cell_types::cell::Peripheral`), with the default
+    /// timeout; `kind` must be `modbus_rtu`.
+    pub fn from_description(p: &cell_types::cell::Peripheral) -> Result<Self, String> {
+        let kind = match p.kind.as_str() {
+            "modbus_rtu" => PeripheralKind::ModbusRtu,
+            other => {
+                return Err(format!(
+                    "peripheral {:?}: `kind` {other:?} is not supported (expected \"modbus_rtu\")",
+                    p.name
+                ))
+            }
+        };
+        let c = PeripheralConfig {
+            name: p.name.clone(),
+            kind,
+            port: p.port.clone(),
+            baud: p.baud,
+            unit: p.unit,
+            timeout: default_timeout(),
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
     /// Opens the line.
     pub fn open(&self) -> Result<ModbusRtu<tokio_serial::SerialStream>, ModbusError> {
         self.validate().map_err(ModbusError::InvalidRequest)?;

@@ -3,6 +3,14 @@
 //! 0x03 read holding registers, 0x04 read input registers, 0x05 write single coil, 0x06 write
 //! single register, 0x10 write multiple registers; timeouts, CRC errors and exception replies
 //! are distinct errors.
+//!
+//! Why not `tokio-modbus` (evaluated for this, with its `rtu` feature): its RTU codec treats
+//! a reply with a wrong CRC as line noise, drops bytes to resynchronise and keeps waiting, so
+//! a corrupted reply surfaces as nothing at all (or, with a caller's timeout, as a timeout),
+//! never as a CRC error; it also has no reply timeout of its own. Integrators need "CRC error
+//! from unit 2" and "unit 2 did not answer within 200 ms" as different diagnoses (noise on the
+//! RS-485 pair vs. a device that is off or mis-addressed), so the framing stays here: it is
+//! small, and its byte layout is tested against the specification's reference frames.
 
 use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
@@ -98,6 +106,7 @@ impl<S: AsyncRead + AsyncWrite + Unpin> ModbusRtu<S> {
         frame.push(function);
         frame.extend_from_slice(data);
         push_crc(&mut frame);
+        self.discard_stale().await;
         self.stream.write_all(&frame).await?;
         self.stream.flush().await?;
         let timeout = self.timeout;
@@ -108,6 +117,21 @@ impl<S: AsyncRead + AsyncWrite + Unpin> ModbusRtu<S> {
                 function,
                 timeout,
             })?
+    }
+
+    /// Drops bytes already waiting on the line (a reply that came after its timeout, the rest
+    /// of a corrupted frame), so they cannot be taken for the reply to the next request.
+    async fn discard_stale(&mut self) {
+        let mut junk = [0u8; 256];
+        // `timeout` polls the read once before looking at the (zero) deadline: this takes
+        // only what is already there and never waits.
+        while let Ok(Ok(n)) =
+            tokio::time::timeout(Duration::ZERO, self.stream.read(&mut junk)).await
+        {
+            if n == 0 {
+                break;
+            }
+        }
     }
 
     async fn read_reply(&mut self, unit: u8, function: u8) -> Result<Vec<u8>, ModbusError> {
