@@ -200,6 +200,17 @@ impl<S: AsyncRead + AsyncWrite + Unpin> Projector<S> {
         })
     }
 
+    /// Sends any command line (no terminator) and returns what follows `OK`; an `ERR` reply is
+    /// [`ProjectorError::Device`]. For commands this client has no method for.
+    pub async fn send(&mut self, command: &str) -> Result<String, ProjectorError> {
+        if command.contains(['\n', '\r']) {
+            return Err(ProjectorError::InvalidArgument(format!(
+                "command {command:?} contains a line break"
+            )));
+        }
+        self.command(command, Duration::ZERO).await
+    }
+
     /// `ID?`
     pub async fn id(&mut self) -> Result<ProjectorId, ProjectorError> {
         let r = self.command("ID?", Duration::ZERO).await?;
@@ -288,5 +299,113 @@ impl<S: AsyncRead + AsyncWrite + Unpin> Projector<S> {
             self.trigger(exposure).await?;
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tokio::io::{AsyncReadExt, DuplexStream};
+
+    /// A scripted controller: reads one command line, checks its bytes, sends `reply` bytes.
+    async fn script(mut dev: DuplexStream, exchanges: Vec<(&'static str, &'static str)>) {
+        for (want, reply) in exchanges {
+            let mut line = Vec::new();
+            let mut b = [0u8; 1];
+            while dev.read_exact(&mut b).await.is_ok() {
+                line.push(b[0]);
+                if b[0] == b'\n' {
+                    break;
+                }
+            }
+            assert_eq!(String::from_utf8(line).unwrap(), want);
+            dev.write_all(reply.as_bytes()).await.unwrap();
+        }
+        // keep the line open for the client's last read
+        tokio::time::sleep(Duration::from_secs(5)).await;
+    }
+
+    fn client(exchanges: Vec<(&'static str, &'static str)>) -> Projector<DuplexStream> {
+        let (a, b) = tokio::io::duplex(1024);
+        tokio::spawn(script(b, exchanges));
+        Projector::new(a, Duration::from_millis(200))
+    }
+
+    #[tokio::test]
+    async fn byte_layout_of_commands_and_replies() {
+        let mut p = client(vec![
+            ("PAT 3\n", "OK\r\n"),
+            ("EXP 2500\n", "OK\n"),
+            ("PAT?\n", "OK 3\n"),
+            ("TRIG\n", "OK 17\n"),
+            ("STAT?\n", "OK BUSY 17\n"),
+            ("ID?\n", "OK M S F\n"),
+        ]);
+        p.set_pattern(3).await.unwrap();
+        p.set_exposure(Duration::from_micros(2500)).await.unwrap();
+        assert_eq!(p.pattern().await.unwrap(), 3);
+        assert_eq!(p.trigger(Duration::ZERO).await.unwrap(), 17);
+        assert_eq!(
+            p.status().await.unwrap(),
+            ProjectorStatus {
+                busy: true,
+                triggers: 17
+            }
+        );
+        assert_eq!(p.id().await.unwrap().firmware, "F");
+    }
+
+    #[tokio::test]
+    async fn malformed_replies_name_the_command_and_the_problem() {
+        let mut p = client(vec![
+            ("PAT?\n", "OK three\n"),
+            ("PAT 1\n", "OK 1\n"),
+            ("EXP?\n", "ERR x no code\n"),
+            ("NPAT?\n", "YES 4\n"),
+            ("STAT?\n", "OK IDLE 4\n"),
+            ("ID?\n", "OK \u{1}\u{2}\n"),
+        ]);
+        for (e, cmd, problem) in [
+            (
+                p.pattern().await.unwrap_err(),
+                "PAT?",
+                "one unsigned number",
+            ),
+            (p.set_pattern(1).await.unwrap_err(), "PAT 1", "bare `OK`"),
+            (
+                p.exposure().await.map(|_| ()).unwrap_err(),
+                "EXP?",
+                "numeric code",
+            ),
+            (
+                p.pattern_count().await.map(|_| ()).unwrap_err(),
+                "NPAT?",
+                "neither",
+            ),
+            (
+                p.status().await.map(|_| ()).unwrap_err(),
+                "STAT?",
+                "READY|BUSY",
+            ),
+            (p.id().await.map(|_| ()).unwrap_err(), "ID?", "printable"),
+        ] {
+            assert!(matches!(e, ProjectorError::Malformed { .. }), "{e}");
+            let s = e.to_string();
+            assert!(s.contains(cmd) && s.contains(problem), "{s}");
+        }
+    }
+
+    #[tokio::test]
+    async fn an_endless_reply_is_cut_off() {
+        let (a, mut b) = tokio::io::duplex(4096);
+        tokio::spawn(async move {
+            let mut buf = [0u8; 64];
+            let _ = b.read(&mut buf).await;
+            let _ = b.write_all(&[b'A'; 1000]).await;
+            tokio::time::sleep(Duration::from_secs(5)).await;
+        });
+        let mut p = Projector::new(a, Duration::from_millis(500));
+        let e = p.pattern().await.unwrap_err();
+        assert!(e.to_string().contains("longer than 256"), "{e}");
     }
 }
