@@ -119,9 +119,19 @@ impl RegisterMap for Gripper {
 
     fn read_input(&self, addr: u16) -> Result<u16, Exception> {
         match addr {
-            INPUT_STATUS => Ok(self.enabled as u16 * STATUS_ENABLED
-                | (self.enabled && !self.at_target()) as u16 * STATUS_MOVING
-                | self.at_target() as u16 * STATUS_AT_TARGET),
+            INPUT_STATUS => {
+                let mut status = 0;
+                if self.enabled {
+                    status |= STATUS_ENABLED;
+                }
+                if self.enabled && !self.at_target() {
+                    status |= STATUS_MOVING;
+                }
+                if self.at_target() {
+                    status |= STATUS_AT_TARGET;
+                }
+                Ok(status)
+            }
             INPUT_POSITION => Ok((self.position_mm * 10.0).round() as u16),
             INPUT_DEVICE_TYPE => Ok(DEVICE_TYPE),
             _ => Err(Exception::IllegalDataAddress),

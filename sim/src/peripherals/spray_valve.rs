@@ -102,8 +102,16 @@ impl RegisterMap for SprayValve {
     fn read_input(&self, addr: u16) -> Result<u16, Exception> {
         let target = if self.open { self.setpoint as f64 } else { 0.0 };
         match addr {
-            INPUT_STATUS => Ok((self.open as u16 * STATUS_OPEN)
-                | ((self.flow - target).abs() < 0.5) as u16 * STATUS_AT_SETPOINT),
+            INPUT_STATUS => {
+                let mut status = 0;
+                if self.open {
+                    status |= STATUS_OPEN;
+                }
+                if (self.flow - target).abs() < 0.5 {
+                    status |= STATUS_AT_SETPOINT;
+                }
+                Ok(status)
+            }
             INPUT_FLOW => Ok(self.flow.round() as u16),
             INPUT_CYCLES => Ok(self.cycles),
             INPUT_DEVICE_TYPE => Ok(DEVICE_TYPE),
