@@ -531,3 +531,64 @@ async fn from_description_builds_replay_sensors_only() {
         .unwrap();
     assert!(e.to_string().contains("missing"), "{e}");
 }
+
+/// Mangled headers and data (deterministic pseudo-random edits of valid files) give errors,
+/// never a panic or an absurd allocation.
+#[test]
+fn mangled_clouds_never_panic() {
+    let dir = tmp("mangled");
+    let pcd = b"VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nCOUNT 1 1 1\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA binary\n\
+        \x00\x00\x80\x3f\x00\x00\x80\x3f\x00\x00\x80\x3f\x00\x00\x80\x3f\x00\x00\x80\x3f\x00\x00\x80\x3f";
+    let ply = b"ply\nformat binary_little_endian 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n\
+        \x00\x00\x80\x3f\x00\x00\x80\x3f\x00\x00\x80\x3f\x00\x00\x80\x3f\x00\x00\x80\x3f\x00\x00\x80\x3f";
+    let replacements: [&[u8]; 8] = [
+        b"0",
+        b"9",
+        b"99999999999999999999",
+        b" ",
+        b"\n",
+        b"nan",
+        b"-1",
+        b"18446744073709551615",
+    ];
+    let mut seed = 0x2545F4914F6CDD1Du64;
+    let mut next = || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    };
+    let p = dir.join("m.pcd");
+    let q = dir.join("m.ply");
+    assert!(read_pcd_bytes(&p, pcd).is_ok());
+    assert!(read_ply_bytes(&q, ply).is_ok());
+    for _ in 0..400 {
+        for (path, orig, is_pcd) in [(&p, &pcd[..], true), (&q, &ply[..], false)] {
+            let mut b = orig.to_vec();
+            for _ in 0..1 + next() % 3 {
+                let at = (next() as usize) % b.len();
+                let len = (next() as usize % 4).min(b.len() - at);
+                let r = replacements[next() as usize % replacements.len()];
+                b.splice(at..at + len, r.iter().copied());
+            }
+            if next() % 4 == 0 {
+                b.truncate(next() as usize % b.len());
+            }
+            let _ = if is_pcd {
+                read_pcd_bytes(path, &b).map(|_| ())
+            } else {
+                read_ply_bytes(path, &b).map(|_| ())
+            };
+        }
+    }
+}
+
+fn read_pcd_bytes(p: &Path, b: &[u8]) -> Result<PointCloud, ReplayError> {
+    std::fs::write(p, b).unwrap();
+    read_pcd(p)
+}
+
+fn read_ply_bytes(p: &Path, b: &[u8]) -> Result<PointCloud, ReplayError> {
+    std::fs::write(p, b).unwrap();
+    read_ply(p, Some((2, 1)))
+}

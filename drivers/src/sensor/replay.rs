@@ -501,6 +501,14 @@ fn load(
                 read_pcd(path)?
             };
             cloud.frame = options.camera_frame.clone();
+            // An unordered cloud (height 1) has no pixel grid for sized intrinsics to describe.
+            let mut k = k;
+            if cloud.height == 1
+                && k.width.zip(k.height) != Some((cloud.width as u32, cloud.height as u32))
+            {
+                k.width = None;
+                k.height = None;
+            }
             let image = match &cloud.colors {
                 Some(c) => Image::rgb(
                     cloud.width as u32,
@@ -878,6 +886,9 @@ pub fn read_pcd(path: &Path) -> Result<PointCloud, ReplayError> {
                 ),
             )
         })?;
+        if counts[i] == 0 {
+            return Err(file_err(path, format!("field {}: COUNT 0", fields[i])));
+        }
         at_bytes.push((offset, column));
         layout.assign(fields[i], (i, s));
         offset += s.size() * counts[i];
@@ -888,7 +899,7 @@ pub fn read_pcd(path: &Path) -> Result<PointCloud, ReplayError> {
     let (l_data, mode) = get("DATA")?;
     match mode.first().copied() {
         Some("binary") => {
-            if data.len() < n * stride {
+            if n.checked_mul(stride).is_none_or(|need| data.len() < need) {
                 return Err(file_err(
                     path,
                     format!(
@@ -1012,7 +1023,7 @@ pub fn read_ply(path: &Path, ordered: Option<(u32, u32)>) -> Result<PointCloud, 
     match format.as_deref() {
         Some(f @ ("binary_little_endian" | "binary_big_endian")) => {
             let big = f == "binary_big_endian";
-            if data.len() < n * stride {
+            if n.checked_mul(stride).is_none_or(|need| data.len() < need) {
                 return Err(file_err(
                     path,
                     format!(
