@@ -138,3 +138,42 @@ impl RegisterMap for Gripper {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn moves_towards_the_target_at_its_speed_only_when_enabled() {
+        let mut g = Gripper::default();
+        g.write_holding(HOLDING_TARGET, 300).unwrap();
+        g.write_holding(HOLDING_SPEED, 20).unwrap();
+        g.advance(Duration::from_secs(1));
+        assert_eq!(g.read_input(INPUT_POSITION), Ok(0), "disabled: no motion");
+        g.write_coil(COIL_ENABLE, true).unwrap();
+        g.advance(Duration::from_millis(500));
+        assert_eq!(g.read_input(INPUT_POSITION), Ok(100)); // 20 mm/s × 0.5 s = 10 mm
+        assert_eq!(
+            g.read_input(INPUT_STATUS),
+            Ok(STATUS_ENABLED | STATUS_MOVING)
+        );
+        g.advance(Duration::from_secs(5));
+        assert_eq!(g.read_input(INPUT_POSITION), Ok(300), "stops at the target");
+        assert_eq!(
+            g.read_input(INPUT_STATUS),
+            Ok(STATUS_ENABLED | STATUS_AT_TARGET)
+        );
+        g.write_holding(HOLDING_TARGET, 250).unwrap();
+        g.advance(Duration::from_millis(100));
+        assert_eq!(g.read_input(INPUT_POSITION), Ok(280), "closing too");
+        assert_eq!(
+            g.write_holding(HOLDING_SPEED, 0),
+            Err(Exception::IllegalDataValue)
+        );
+        assert_eq!(
+            g.write_holding(HOLDING_FORCE, 101),
+            Err(Exception::IllegalDataValue)
+        );
+        assert_eq!(g.read_holding(3), Err(Exception::IllegalDataAddress));
+    }
+}

@@ -291,3 +291,44 @@ fn execute<M: RegisterMap>(m: &mut M, req: &[u8]) -> Result<Vec<u8>, Exception> 
         _ => Err(Exception::IllegalFunction),
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::peripherals::spray_valve::SprayValve;
+
+    #[test]
+    fn request_framing_and_reply_pdus() {
+        assert_eq!(request_len(&[1]), None);
+        assert_eq!(request_len(&[1, 3]), Some(Some(8)));
+        assert_eq!(request_len(&[1, 0x10, 0, 0, 0, 2]), None);
+        assert_eq!(request_len(&[1, 0x10, 0, 0, 0, 2, 4]), Some(Some(13)));
+        assert_eq!(request_len(&[1, 0x2B]), Some(None));
+        let mut v = SprayValve::default();
+        // 0x10 at 0, two registers: echo of address and count
+        let req = [1, 0x10, 0, 0, 0, 2, 4, 0x03, 0xE8, 0x27, 0x10];
+        assert_eq!(execute(&mut v, &req), Ok(vec![0x10, 0, 0, 0, 2]));
+        assert_eq!((v.setpoint, v.ramp), (1000, 10000));
+        // 0x03: byte count then big-endian words
+        assert_eq!(
+            execute(&mut v, &[1, 3, 0, 0, 0, 2]),
+            Ok(vec![3, 4, 0x03, 0xE8, 0x27, 0x10])
+        );
+        // 0x05 with a value other than FF00/0000 is illegal
+        assert_eq!(
+            execute(&mut v, &[1, 5, 0, 0, 0x12, 0x34]),
+            Err(Exception::IllegalDataValue)
+        );
+        // 0x01: coils packed LSB first
+        execute(&mut v, &[1, 5, 0, 0, 0xFF, 0]).unwrap();
+        assert_eq!(execute(&mut v, &[1, 1, 0, 0, 0, 1]), Ok(vec![1, 1, 1]));
+        assert_eq!(
+            execute(&mut v, &[1, 0x2B, 0]),
+            Err(Exception::IllegalFunction)
+        );
+        assert_eq!(
+            execute(&mut v, &[1, 3, 0xFF, 0xFF, 0, 2]),
+            Err(Exception::IllegalDataAddress)
+        );
+    }
+}

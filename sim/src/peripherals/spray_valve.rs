@@ -119,3 +119,37 @@ impl RegisterMap for SprayValve {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flow_ramps_while_open_and_falls_when_closed() {
+        let mut v = SprayValve::default();
+        v.write_holding(HOLDING_FLOW_SETPOINT, 3000).unwrap();
+        v.write_holding(HOLDING_FLOW_RAMP, 10000).unwrap();
+        v.advance(Duration::from_secs(1));
+        assert_eq!(v.read_input(INPUT_FLOW), Ok(0), "closed: no flow");
+        v.write_coil(COIL_OPEN, true).unwrap();
+        v.write_coil(COIL_OPEN, true).unwrap();
+        assert_eq!(v.read_input(INPUT_CYCLES), Ok(1), "one opening, not two");
+        v.advance(Duration::from_millis(100));
+        assert_eq!(v.read_input(INPUT_FLOW), Ok(1000));
+        assert_eq!(v.read_input(INPUT_STATUS), Ok(STATUS_OPEN));
+        v.advance(Duration::from_secs(1));
+        assert_eq!(v.read_input(INPUT_FLOW), Ok(3000));
+        assert_eq!(
+            v.read_input(INPUT_STATUS),
+            Ok(STATUS_OPEN | STATUS_AT_SETPOINT)
+        );
+        v.write_coil(COIL_OPEN, false).unwrap();
+        v.advance(Duration::from_millis(250));
+        assert_eq!(v.read_input(INPUT_FLOW), Ok(500));
+        assert_eq!(
+            v.write_holding(HOLDING_FLOW_SETPOINT, 5001),
+            Err(Exception::IllegalDataValue)
+        );
+        assert_eq!(v.read_input(4), Err(Exception::IllegalDataAddress));
+    }
+}
