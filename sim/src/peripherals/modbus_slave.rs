@@ -282,9 +282,15 @@ fn execute<M: RegisterMap>(m: &mut M, req: &[u8]) -> Result<Vec<u8>, Exception> 
             if count == 0 || count > 123 || req.len() != 7 + 2 * count as usize {
                 return Err(Exception::IllegalDataValue);
             }
+            // Every address must exist before anything is written, so a request that runs
+            // off the map changes nothing (a value out of range still stops it part-way, as
+            // on most real devices).
             for i in 0..count {
                 let a = addr.checked_add(i).ok_or(Exception::IllegalDataAddress)?;
-                m.write_holding(a, word(7 + 2 * i as usize)?)?;
+                m.read_holding(a)?;
+            }
+            for i in 0..count {
+                m.write_holding(addr + i, word(7 + 2 * i as usize)?)?;
             }
             Ok(req[1..6].to_vec())
         }
@@ -309,6 +315,10 @@ mod tests {
         let req = [1, 0x10, 0, 0, 0, 2, 4, 0x03, 0xE8, 0x27, 0x10];
         assert_eq!(execute(&mut v, &req), Ok(vec![0x10, 0, 0, 0, 2]));
         assert_eq!((v.setpoint, v.ramp), (1000, 10000));
+        // running off the map writes nothing
+        let req = [1, 0x10, 0, 1, 0, 2, 4, 0, 5, 0, 6];
+        assert_eq!(execute(&mut v, &req), Err(Exception::IllegalDataAddress));
+        assert_eq!(v.ramp, 10000);
         // 0x03: byte count then big-endian words
         assert_eq!(
             execute(&mut v, &[1, 3, 0, 0, 0, 2]),
