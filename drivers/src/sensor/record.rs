@@ -231,3 +231,37 @@ pub fn encode_pcd(cloud: &PointCloud) -> Vec<u8> {
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pcd_byte_layout() {
+        let cloud = PointCloud {
+            points: vec![[1.0, f32::NAN, -2.5]],
+            normals: Some(vec![[0.0, 0.0, 1.0]]),
+            colors: Some(vec![[0x12, 0x34, 0x56]]),
+            width: 1,
+            height: 1,
+            frame: "camera".into(),
+        };
+        let b = encode_pcd(&cloud);
+        let header = "# .PCD v0.7 - written by cell drivers::sensor::record\nVERSION 0.7\n\
+            FIELDS x y z normal_x normal_y normal_z rgb\nSIZE 4 4 4 4 4 4 4\nTYPE F F F F F F U\n\
+            COUNT 1 1 1 1 1 1 1\nWIDTH 1\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 1\nDATA binary\n";
+        assert_eq!(&b[..header.len()], header.as_bytes());
+        let data = &b[header.len()..];
+        assert_eq!(data.len(), 28);
+        assert_eq!(&data[0..4], &1.0f32.to_le_bytes());
+        assert_eq!(&data[4..8], &f32::NAN.to_le_bytes());
+        assert_eq!(&data[20..24], &1.0f32.to_le_bytes());
+        assert_eq!(&data[24..28], &[0x56, 0x34, 0x12, 0x00]); // 0x00RRGGBB little endian
+                                                              // without normals and colours: x y z only
+        let plain = PointCloud::unordered(vec![[0.0; 3]; 2], "camera");
+        let b = encode_pcd(&plain);
+        let text = String::from_utf8_lossy(&b);
+        assert!(text.contains("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n"));
+        assert!(text.contains("WIDTH 2\nHEIGHT 1\n"));
+    }
+}
