@@ -4,6 +4,7 @@
 //! Start one in-process with [`Emulator::start`]; it speaks the real UR interfaces
 //! (`../shared/reference/ur-interfaces.md`) on loopback.
 
+pub mod collision_monitor;
 pub mod core;
 pub mod dashboard;
 pub mod kinematics;
@@ -14,6 +15,7 @@ pub mod server;
 pub mod state;
 
 pub use self::core::{ContactEvent, Controller, ControllerConfig, TextMsg, DT};
+pub use collision_monitor::CollisionMonitor;
 pub use kinematics::{ArmKinematics, BoxContactMonitor, ChainKinematics, ContactMonitor};
 pub use server::{Emulator, EmulatorConfig, EmulatorHandle, LoopStats};
 pub use state::{robot_mode, runtime_state, safety_mode, RobotState};
