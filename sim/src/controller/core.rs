@@ -7,12 +7,13 @@
 // Per-joint loops index several arrays at once.
 #![allow(clippy::needless_range_loop)]
 
+use super::blend::BlendPath;
 use super::kinematics::{ArmKinematics, ContactMonitor};
 use super::motion::Profile;
 use super::script::builtins::{bind, iso_to_pose, pose_to_iso};
 use super::script::{parse, Host, Interpreter, Outcome, Status, Value, Wait};
 use super::state::{robot_mode, runtime_state, safety_mode, RobotState};
-use nalgebra::Isometry3;
+use nalgebra::{Isometry3, SVector, Vector3};
 use std::collections::VecDeque;
 use std::f64::consts::PI;
 
@@ -71,9 +72,32 @@ pub struct ContactEvent {
     pub pairs: Vec<(String, String)>,
 }
 
+/// Where a move goes.
+#[derive(Clone, Copy, Debug)]
+enum Goal {
+    Joint([f64; 6]),
+    /// TCP pose in `base`.
+    Cart(Isometry3<f64>),
+}
+
+/// A `movej`/`movel`/`movep` command, as queued.
+#[derive(Clone, Copy, Debug)]
+struct MoveCmd {
+    goal: Goal,
+    a: f64,
+    v: f64,
+    t: f64,
+    /// Blend radius (m).
+    r: f64,
+    movep: bool,
+    id: u64,
+}
+
 #[derive(Clone, Copy, Debug)]
 enum Motion {
     Idle,
+    /// A blended sequence of moves: `Controller::jpath` or `Controller::cpath`.
+    Path,
     Joint {
         q0: [f64; 6],
         dq: [f64; 6],
@@ -134,6 +158,15 @@ pub struct Controller {
     pub operational_mode: Option<String>,
     pub user_role: String,
     limits: [(f64, f64); 6],
+    /// The blended joint-space path (`movej` with `r`) when `motion` is `Motion::Path`.
+    jpath: Option<BlendPath<6>>,
+    /// The blended Cartesian path (`movel`/`movep` with `r`, TCP position in `base`).
+    cpath: Option<BlendPath<3>>,
+    /// A move that starts when the current blended path ends (it cannot blend into it:
+    /// another space).
+    pending: Option<MoveCmd>,
+    /// Id of the move being executed (for [`Wait::MotionStarted`]).
+    active_move: u64,
 }
 
 fn vec6(v: &Value, what: &str) -> Result<[f64; 6], String> {
@@ -179,6 +212,10 @@ impl Controller {
             operational_mode: None,
             user_role: "PROGRAMMER".into(),
             limits,
+            jpath: None,
+            cpath: None,
+            pending: None,
+            active_move: 0,
         };
         c.update_tcp();
         c
@@ -295,6 +332,9 @@ impl Controller {
     }
 
     fn abort_motion(&mut self) {
+        self.jpath = None;
+        self.cpath = None;
+        self.pending = None;
         self.motion = Motion::Idle;
         self.motion_running = false;
         self.motion_owner = None;
@@ -516,6 +556,11 @@ impl Controller {
         }
         if can_move {
             self.step_motion();
+            if !self.motion_running {
+                if let Some(m) = self.pending.take() {
+                    self.start_move(m);
+                }
+            }
         } else {
             self.st.actual_qd = [0.0; 6];
             self.st.target_qd = [0.0; 6];
@@ -530,6 +575,13 @@ impl Controller {
     }
 
     fn halt_in_place(&mut self) {
+        // a blended path resumes from rest
+        if let Some(p) = self.jpath.as_mut() {
+            p.v = 0.0;
+        }
+        if let Some(p) = self.cpath.as_mut() {
+            p.v = 0.0;
+        }
         self.st.actual_qd = [0.0; 6];
         self.st.target_qd = [0.0; 6];
         self.st.target_qdd = [0.0; 6];
@@ -551,7 +603,7 @@ impl Controller {
                 let x0 = self.kin.fk(&q) * self.tcp;
                 self.plan_linear(x0, x1, a, v, 0.0);
             }
-            Motion::Idle => {}
+            Motion::Idle | Motion::Path => {}
             _ => {
                 self.motion = Motion::Idle;
                 self.motion_running = false;
@@ -611,6 +663,228 @@ impl Controller {
     fn finish_motion(&mut self) {
         self.motion = Motion::Idle;
         self.motion_running = false;
+        self.jpath = None;
+        self.cpath = None;
+    }
+
+    /// Path speed and acceleration for a joint-space line `dq` such that the leading joint
+    /// moves at `v`, `a` (UR semantics) and no joint exceeds its own limits.
+    fn joint_path_limits(&self, dq: &[f64; 6], v: f64, a: f64) -> (f64, f64) {
+        let norm = dq.iter().map(|x| x * x).sum::<f64>().sqrt();
+        let lead = dq.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        if lead < 1e-12 {
+            return (v, a);
+        }
+        let (mut vp, mut ap) = (v * norm / lead, a * norm / lead);
+        for k in 0..6 {
+            if dq[k].abs() > 1e-12 {
+                vp = vp.min(self.cfg.joint_max_speed[k] * norm / dq[k].abs());
+                ap = ap.min(self.cfg.joint_max_acc[k] * norm / dq[k].abs());
+            }
+        }
+        (vp, ap)
+    }
+
+    /// Queues a move: blended into the running path when that path's last move has a blend
+    /// radius and goes through the same space, after it when not (other space), else started
+    /// now. Returns what the program waits for.
+    fn queue_move(&mut self, m: MoveCmd) -> Wait {
+        let wait = if m.r > 0.0 {
+            Wait::MotionStarted(m.id)
+        } else {
+            Wait::Motion(m.id)
+        };
+        if matches!(self.motion, Motion::Path) {
+            let joint_open = self.jpath.as_ref().is_some_and(|p| p.blend_next > 0.0);
+            let cart_open = self.cpath.as_ref().is_some_and(|p| p.blend_next > 0.0);
+            match m.goal {
+                Goal::Joint(goal) if joint_open => self.append_joint(goal, &m),
+                Goal::Cart(x1) if cart_open => self.append_cart(x1, &m),
+                _ => self.pending = Some(m),
+            }
+            return wait;
+        }
+        self.start_move(m);
+        wait
+    }
+
+    fn start_move(&mut self, m: MoveCmd) {
+        self.active_move = m.id;
+        self.jpath = None;
+        self.cpath = None;
+        match m.goal {
+            Goal::Joint(goal) if m.r > 0.0 => {
+                let q0 = self.st.actual_q;
+                let mut dq = [0.0; 6];
+                for k in 0..6 {
+                    dq[k] = goal[k] - q0[k];
+                }
+                let (mut v, a) = self.joint_path_limits(&dq, m.v, m.a);
+                let len = dq.iter().map(|x| x * x).sum::<f64>().sqrt();
+                if m.t > 0.0 {
+                    v = v.min(len / m.t);
+                }
+                let rot = (Default::default(), Default::default());
+                self.jpath = Some(BlendPath::line(
+                    SVector::from(q0),
+                    SVector::from(goal),
+                    v,
+                    a,
+                    m.id,
+                    rot,
+                    m.r,
+                    false,
+                ));
+                self.motion = Motion::Path;
+                self.motion_running = true;
+            }
+            Goal::Joint(goal) => self.plan_joint(goal, m.a, m.v, m.t),
+            Goal::Cart(x1) => {
+                let x0 = self.kin.fk(&self.st.actual_q) * self.tcp;
+                let lin = (x1.translation.vector - x0.translation.vector).norm();
+                if m.r > 0.0 && lin > 1e-6 {
+                    let v = if m.t > 0.0 { m.v.min(lin / m.t) } else { m.v };
+                    self.cpath = Some(BlendPath::line(
+                        x0.translation.vector,
+                        x1.translation.vector,
+                        v,
+                        m.a,
+                        m.id,
+                        (x0.rotation, x1.rotation),
+                        m.r,
+                        m.movep,
+                    ));
+                    self.motion = Motion::Path;
+                    self.motion_running = true;
+                } else {
+                    // no blend radius, or a pure reorientation: one exact profile
+                    let t = if m.movep { 0.0 } else { m.t };
+                    self.plan_linear(x0, x1, m.a, m.v, t);
+                }
+            }
+        }
+    }
+
+    fn append_cart(&mut self, x1: Isometry3<f64>, m: &MoveCmd) {
+        let Some(p) = self.cpath.as_mut() else { return };
+        let corner = p.end();
+        let lin = (x1.translation.vector - corner).norm();
+        let v = if m.t > 0.0 && lin > 0.0 {
+            m.v.min(lin / m.t)
+        } else {
+            m.v
+        };
+        let r = m.r;
+        p.append(x1.translation.vector, v, m.a, m.id, x1.rotation, r, None);
+    }
+
+    fn append_joint(&mut self, goal: [f64; 6], m: &MoveCmd) {
+        let Some(p) = self.jpath.as_ref() else { return };
+        let corner: [f64; 6] = p.end().into();
+        let mut dq = [0.0; 6];
+        for k in 0..6 {
+            dq[k] = goal[k] - corner[k];
+        }
+        let (mut v, a) = self.joint_path_limits(&dq, m.v, m.a);
+        let len = dq.iter().map(|x| x * x).sum::<f64>().sqrt();
+        if m.t > 0.0 {
+            v = v.min(len / m.t);
+        }
+        // r is a TCP distance: the largest joint-space blend distance whose arc keeps the
+        // TCP within 0.9 r of the TCP at the via point (bisection over sampled arcs)
+        let r = p.blend_next;
+        let next = SVector::from(goal);
+        let x_corner = self.kin.fk(&corner).translation.vector;
+        let fits = |d: f64, p: &BlendPath<6>| {
+            let pts = p.preview_blend(&next, d, 24);
+            !pts.is_empty()
+                && pts.iter().all(|q| {
+                    let q: [f64; 6] = (*q).into();
+                    (self.kin.fk(&q).translation.vector - x_corner).norm() <= 0.9 * r
+                })
+        };
+        let hi_cap = p.last_line_remaining().min(len / 2.0) * 0.999;
+        let (mut lo, mut hi) = (0.0, hi_cap);
+        if fits(hi, p) {
+            lo = hi;
+        } else {
+            for _ in 0..24 {
+                let mid = 0.5 * (lo + hi);
+                if fits(mid, p) {
+                    lo = mid;
+                } else {
+                    hi = mid;
+                }
+            }
+        }
+        let d = lo;
+        let rot = Default::default();
+        if let Some(p) = self.jpath.as_mut() {
+            p.append(next, v, a, m.id, rot, m.r, Some(d));
+        }
+    }
+
+    /// One cycle along the blended path: `(q, qd)` or an error message.
+    fn step_path(&mut self, scale: f64) -> Result<([f64; 6], [f64; 6]), String> {
+        let q = self.st.actual_q;
+        let mut qn = q;
+        if let Some(p) = self.jpath.as_mut() {
+            let (mut s, mut v) = p.plan_step(DT, scale);
+            qn = p.sample(s).0.into();
+            for _ in 0..3 {
+                let mut ratio: f64 = 1.0;
+                for k in 0..6 {
+                    ratio = ratio.max((qn[k] - q[k]).abs() / DT / self.cfg.joint_max_speed[k]);
+                }
+                if ratio <= 1.0 + 1e-9 {
+                    break;
+                }
+                let ds = (s - p.s) / ratio;
+                s = p.s + ds;
+                v = ds / DT;
+                qn = p.sample(s).0.into();
+            }
+            p.commit(s, v);
+            self.active_move = p.head_id();
+        } else if let Some(p) = self.cpath.as_mut() {
+            let (mut s, mut v) = p.plan_step(DT, scale);
+            let mut sol = None;
+            for _ in 0..3 {
+                let (pos, rot) = p.sample(s);
+                let x =
+                    Isometry3::from_parts(nalgebra::Translation3::from(Vector3::from(pos)), rot);
+                let Some(qs) = self.kin.ik_near(&(x * self.tcp.inverse()), &q) else {
+                    break;
+                };
+                let mut ratio: f64 = 1.0;
+                for k in 0..6 {
+                    ratio = ratio.max((qs[k] - q[k]).abs() / DT / self.cfg.joint_max_speed[k]);
+                }
+                sol = Some(qs);
+                if ratio <= 1.0 + 1e-9 {
+                    break;
+                }
+                // joint speed limit: slow the path down for this cycle
+                let ds = (s - p.s) / ratio;
+                s = p.s + ds;
+                v = ds / DT;
+                sol = None;
+            }
+            let Some(qs) = sol else {
+                return Err(
+                    "movel: inverse kinematics failed: the target is not reachable along the blended path"
+                        .into(),
+                );
+            };
+            p.commit(s, v);
+            self.active_move = p.head_id();
+            qn = qs;
+        }
+        let mut qd = [0.0; 6];
+        for k in 0..6 {
+            qd[k] = (qn[k] - q[k]) / DT;
+        }
+        Ok((qn, qd))
     }
 
     fn step_motion(&mut self) {
@@ -622,6 +896,23 @@ impl Controller {
         let mut qdd = [0.0; 6];
         match self.motion {
             Motion::Idle => {}
+            Motion::Path => match self.step_path(scale) {
+                Ok((q, v)) => {
+                    qn = q;
+                    qd = v;
+                    let done = self.jpath.as_ref().map(|p| p.finished()).unwrap_or(true)
+                        && self.cpath.as_ref().map(|p| p.finished()).unwrap_or(true);
+                    if done {
+                        qd = [0.0; 6];
+                        self.finish_motion();
+                    }
+                }
+                Err(e) => {
+                    self.log(1, "URControl", e);
+                    self.abort_and_stop_program();
+                    return;
+                }
+            },
             Motion::Joint {
                 q0,
                 dq,
@@ -899,14 +1190,21 @@ impl Host for Controller {
             "movej" => {
                 let a = bind(name, &["q", "a", "v", "t", "r"], 1, args)?;
                 let goal = self.joint_goal(a[0].as_ref().expect("bound"))?;
+                let r = opt_f(&a[4], 0.0)?;
+                if r.is_nan() || r < 0.0 {
+                    return Err(format!("movej: blend radius r = {r} must be >= 0"));
+                }
                 let id = self.claim_motion(thread)?;
-                self.plan_joint(
-                    goal,
-                    opt_f(&a[1], 1.4)?,
-                    opt_f(&a[2], 1.05)?,
-                    opt_f(&a[3], 0.0)?,
-                );
-                Ok(Some(Outcome::Block(Wait::Motion(id))))
+                let wait = self.queue_move(MoveCmd {
+                    goal: Goal::Joint(goal),
+                    a: opt_f(&a[1], 1.4)?,
+                    v: opt_f(&a[2], 1.05)?,
+                    t: opt_f(&a[3], 0.0)?,
+                    r,
+                    movep: false,
+                    id,
+                });
+                Ok(Some(Outcome::Block(wait)))
             }
             "movel" | "movep" => {
                 let params: &[&str] = if name == "movel" {
@@ -919,15 +1217,25 @@ impl Host for Controller {
                     Value::Pose(p) => pose_to_iso(p),
                     v => self.kin.fk(&vec6(v, name)?) * self.tcp,
                 };
-                let t = if name == "movel" {
-                    opt_f(&a[3], 0.0)?
+                let (t, r) = if name == "movel" {
+                    (opt_f(&a[3], 0.0)?, opt_f(&a[4], 0.0)?)
                 } else {
-                    0.0
+                    (0.0, opt_f(&a[3], 0.0)?)
                 };
+                if r.is_nan() || r < 0.0 {
+                    return Err(format!("{name}: blend radius r = {r} must be >= 0"));
+                }
                 let id = self.claim_motion(thread)?;
-                let x0 = self.kin.fk(&self.st.actual_q) * self.tcp;
-                self.plan_linear(x0, target, opt_f(&a[1], 1.2)?, opt_f(&a[2], 0.25)?, t);
-                Ok(Some(Outcome::Block(Wait::Motion(id))))
+                let wait = self.queue_move(MoveCmd {
+                    goal: Goal::Cart(target),
+                    a: opt_f(&a[1], 1.2)?,
+                    v: opt_f(&a[2], 0.25)?,
+                    t,
+                    r,
+                    movep: name == "movep",
+                    id,
+                });
+                Ok(Some(Outcome::Block(wait)))
             }
             "servoj" => {
                 let a = bind(
@@ -1192,6 +1500,9 @@ impl Host for Controller {
             Wait::None => true,
             Wait::Cycle(c) => self.st.cycle >= c,
             Wait::Motion(id) => id != self.motion_id || !self.motion_running,
+            Wait::MotionStarted(id) => {
+                id != self.motion_id || !self.motion_running || self.active_move >= id
+            }
             Wait::Thread(_) => true,
         }
     }

@@ -4,6 +4,7 @@
 //! Start one in-process with [`Emulator::start`]; it speaks the real UR interfaces
 //! (`../shared/reference/ur-interfaces.md`) on loopback.
 
+pub mod blend;
 pub mod collision_monitor;
 pub mod core;
 pub mod dashboard;

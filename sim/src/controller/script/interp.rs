@@ -21,6 +21,9 @@ pub enum Wait {
     Cycle(u64),
     /// Until the motion with this id has finished (`movej`, `movel`, `stopj`, …).
     Motion(u64),
+    /// Until the motion with this id is the one being executed (a move with a blend radius:
+    /// the program runs one move ahead so that the next move can be blended in).
+    MotionStarted(u64),
     /// Until the script thread with this id has finished (`join`).
     Thread(usize),
 }
