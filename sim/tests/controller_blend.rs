@@ -1,8 +1,8 @@
 //! Blend radius `r` on movel/movep/movej: consecutive moves blend (no stop at the via point,
+//! the path stays within r of the corner), and the sequence ends exactly at the last target.
 
 // Joint loops index several arrays in step.
 #![allow(clippy::needless_range_loop)]
-//! the path stays within r of the corner), and the sequence ends exactly at the last target.
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use sim::controller::script::builtins::pose_to_iso;
