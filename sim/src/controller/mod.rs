@@ -5,6 +5,7 @@
 //! (`../shared/reference/ur-interfaces.md`) on loopback.
 
 pub mod blend;
+pub mod client_interface;
 pub mod collision_monitor;
 pub mod core;
 pub mod dashboard;

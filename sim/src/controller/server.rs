@@ -1,6 +1,9 @@
 //! The emulator process: the 500 Hz control thread and the TCP servers (dashboard, script
 //! ports, RTDE), all on configurable addresses.
 
+use super::client_interface::{
+    realtime_message, robot_state_message, version_message, RobotConfigData, REALTIME_SIZE,
+};
 use super::core::{ContactEvent, Controller, ControllerConfig, TextMsg, DT};
 use super::dashboard;
 use super::kinematics::{ArmKinematics, ContactMonitor};
@@ -34,8 +37,13 @@ pub const URCONTROL_VERSION: ControllerVersion = ControllerVersion {
 pub struct EmulatorConfig {
     pub bind: IpAddr,
     pub dashboard_port: u16,
-    /// Primary, secondary and real-time ports: all accept URScript.
+    /// Primary, secondary and real-time ports, in that order: all accept URScript; the
+    /// first two stream robot-state messages at 10 Hz, the third the real-time layout at
+    /// 500 Hz (`client_interface`).
     pub script_ports: Vec<u16>,
+    /// Read-only primary, secondary and real-time ports (30011-30013): the same streams,
+    /// incoming bytes ignored.
+    pub read_only_ports: Vec<u16>,
     pub rtde_port: u16,
     pub controller: ControllerConfig,
 }
@@ -46,6 +54,7 @@ impl Default for EmulatorConfig {
             bind: IpAddr::V4(Ipv4Addr::LOCALHOST),
             dashboard_port: 29999,
             script_ports: vec![30001, 30002, 30003],
+            read_only_ports: vec![30011, 30012, 30013],
             rtde_port: 30004,
             controller: ControllerConfig::default(),
         }
@@ -59,6 +68,7 @@ impl EmulatorConfig {
             bind,
             dashboard_port: 0,
             script_ports: vec![0, 0, 0],
+            read_only_ports: vec![0, 0, 0],
             rtde_port: 0,
             ..Default::default()
         }
@@ -98,6 +108,8 @@ pub struct LoopStats {
 pub struct EmulatorHandle {
     pub dashboard_addr: SocketAddr,
     pub script_addrs: Vec<SocketAddr>,
+    /// Where the read-only ports listen (same order as `EmulatorConfig::read_only_ports`).
+    pub read_only_addrs: Vec<SocketAddr>,
     pub rtde_addr: SocketAddr,
     shared: Arc<Mutex<Shared>>,
     cmd: mpsc::Sender<Cmd>,
@@ -123,7 +135,16 @@ impl Emulator {
         for p in &cfg.script_ports {
             scripts.push(TcpListener::bind((cfg.bind, *p)).await?);
         }
+        let mut read_only = Vec::new();
+        for p in &cfg.read_only_ports {
+            read_only.push(TcpListener::bind((cfg.bind, *p)).await?);
+        }
         let rtde = TcpListener::bind((cfg.bind, cfg.rtde_port)).await?;
+        let robot_data = Arc::new(RobotConfigData {
+            limits: kin.limits(),
+            max_speed: cfg.controller.joint_max_speed,
+            max_acc: cfg.controller.joint_max_acc,
+        });
         let shared = Arc::new(Mutex::new(Shared {
             state: RobotState::default(),
             history: vec![RobotState::default(); HISTORY],
@@ -166,12 +187,46 @@ impl Emulator {
             }));
         }
         let mut script_addrs = Vec::new();
-        for l in scripts {
-            script_addrs.push(l.local_addr()?);
-            let cmd = cmd_tx.clone();
+        let mut read_only_addrs = Vec::new();
+        let listeners = scripts
+            .into_iter()
+            .enumerate()
+            .map(|(i, l)| (i, l, true))
+            .chain(
+                read_only
+                    .into_iter()
+                    .enumerate()
+                    .map(|(i, l)| (i, l, false)),
+            );
+        for (i, l, accepts_script) in listeners {
+            if accepts_script {
+                script_addrs.push(l.local_addr()?);
+            } else {
+                read_only_addrs.push(l.local_addr()?);
+            }
+            let stream = if i >= 2 {
+                StateStream::Realtime
+            } else {
+                StateStream::RobotState
+            };
+            let (cmd, shared, tick, data) = (
+                cmd_tx.clone(),
+                shared.clone(),
+                tick_rx.clone(),
+                robot_data.clone(),
+            );
             tasks.push(tokio::spawn(async move {
                 while let Ok((sock, _)) = l.accept().await {
-                    tokio::spawn(script_conn(sock, cmd.clone()));
+                    let _ = sock.set_nodelay(true);
+                    let c = accepts_script.then(|| cmd.clone());
+                    tokio::spawn(script_conn(
+                        sock,
+                        c,
+                        stream,
+                        shared.clone(),
+                        tick.clone(),
+                        data.clone(),
+                    ));
                 }
             }));
         }
@@ -190,6 +245,7 @@ impl Emulator {
         Ok(EmulatorHandle {
             dashboard_addr,
             script_addrs,
+            read_only_addrs,
             rtde_addr,
             shared,
             cmd: cmd_tx,
@@ -377,8 +433,104 @@ fn incomplete(text: &str) -> bool {
     matches!(super::script::parse(text), Err(e) if e.message.contains("missing 'end'"))
 }
 
-async fn script_conn(sock: TcpStream, cmd: mpsc::Sender<Cmd>) {
-    let mut lines = BufReader::new(sock).lines();
+/// What a script port streams to its clients.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum StateStream {
+    /// Primary/secondary: version message at connect, robot state at 10 Hz.
+    RobotState,
+    /// Real-time interface at 500 Hz.
+    Realtime,
+}
+
+/// Streams state messages on a script port until the client goes away.
+async fn state_writer(
+    mut w: tokio::net::tcp::OwnedWriteHalf,
+    stream: StateStream,
+    shared: Arc<Mutex<Shared>>,
+    mut tick: watch::Receiver<u64>,
+    data: Arc<RobotConfigData>,
+) {
+    let mut buf = Vec::with_capacity(2048);
+    let mut one = Vec::with_capacity(REALTIME_SIZE);
+    if stream == StateStream::RobotState {
+        let st = shared.lock().map(|s| s.state).unwrap_or_default();
+        let v = URCONTROL_VERSION;
+        let msg = version_message(
+            &st,
+            v.major as u8,
+            v.minor as u8,
+            v.bugfix as i32,
+            v.build as i32,
+        );
+        if w.write_all(&msg).await.is_err() {
+            return;
+        }
+    }
+    // 10 Hz = every 50th 2 ms cycle
+    let every = if stream == StateStream::Realtime {
+        1
+    } else {
+        50
+    };
+    let mut last: Option<u64> = None;
+    while tick.changed().await.is_ok() {
+        let cycle = *tick.borrow_and_update();
+        if last.is_some_and(|l| cycle < l + every) {
+            continue;
+        }
+        match stream {
+            StateStream::RobotState => {
+                last = Some(cycle - cycle % every);
+                let Ok(st) = shared.lock().map(|s| s.state) else {
+                    return;
+                };
+                robot_state_message(&st, &data, &mut buf);
+            }
+            StateStream::Realtime => {
+                // one message per control cycle: a late wake-up sends the missed cycles
+                // from the state history (older than HISTORY: skipped, as a real controller
+                // skips when short of time)
+                let from = match last {
+                    Some(l) => (l + 1).max(cycle.saturating_sub(HISTORY as u64 - 1)),
+                    None => cycle,
+                };
+                last = Some(cycle);
+                buf.clear();
+                let Ok(s) = shared.lock() else { return };
+                for c in from..=cycle {
+                    let st = &s.history[(c as usize) % HISTORY];
+                    if st.cycle == c {
+                        realtime_message(st, &mut one);
+                        buf.extend_from_slice(&one);
+                    }
+                }
+            }
+        }
+        if !buf.is_empty() && w.write_all(&buf).await.is_err() {
+            return;
+        }
+    }
+}
+
+async fn script_conn(
+    sock: TcpStream,
+    cmd: Option<mpsc::Sender<Cmd>>,
+    stream: StateStream,
+    shared: Arc<Mutex<Shared>>,
+    tick: watch::Receiver<u64>,
+    data: Arc<RobotConfigData>,
+) {
+    let (r, w) = sock.into_split();
+    let writer = tokio::spawn(state_writer(w, stream, shared, tick, data));
+    let Some(cmd) = cmd else {
+        // read-only port: drain and ignore what the client sends
+        let mut r = r;
+        let mut sink = [0u8; 1024];
+        while matches!(tokio::io::AsyncReadExt::read(&mut r, &mut sink).await, Ok(n) if n > 0) {}
+        writer.abort();
+        return;
+    };
+    let mut lines = BufReader::new(r).lines();
     let mut buf = String::new();
     while let Ok(Some(line)) = lines.next_line().await {
         buf.push_str(&line);
@@ -394,6 +546,7 @@ async fn script_conn(sock: TcpStream, cmd: mpsc::Sender<Cmd>) {
     if !buf.trim().is_empty() {
         let _ = cmd.send(Cmd::Script(buf));
     }
+    writer.abort();
 }
 
 struct OutRecipe {
