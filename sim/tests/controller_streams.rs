@@ -2,6 +2,9 @@
 //! (`sim::controller::client_interface`): primary/secondary version message and 10 Hz robot
 //! state, real-time 500 Hz fixed layout, and the read-only ports.
 
+// Joint loops index several arrays in step.
+#![allow(clippy::needless_range_loop)]
+
 use sim::controller::{robot_mode, ChainKinematics, Emulator, EmulatorConfig, EmulatorHandle};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::time::{Duration, Instant};
