@@ -250,3 +250,48 @@ fn two_movej_blend_near_the_via_tcp_and_end_on_the_joint_target() {
         assert!(c.st.actual_qd[j].abs() <= std::f64::consts::PI);
     }
 }
+
+#[test]
+fn negative_blend_radius_is_a_runtime_error() {
+    let mut c = controller();
+    c.submit_script("def bad():\n  movej(get_actual_joint_positions(), r=-0.1)\nend\n")
+        .unwrap();
+    for _ in 0..10 {
+        c.step();
+    }
+    assert_eq!(c.st.runtime_state, runtime_state::STOPPED);
+    assert!(
+        c.messages
+            .iter()
+            .any(|m| m.level == 1 && m.message.contains("blend radius r = -0.1")),
+        "{:?}",
+        c.messages
+    );
+}
+
+#[test]
+fn an_endless_loop_of_blended_moves_runs_one_move_ahead() {
+    let mut c = controller();
+    c.submit_script(
+        "def loop():\n  x = get_actual_tcp_pose()\n  while True:\n    movel(pose_trans(x, p[0.1, 0, 0, 0, 0, 0]), a=1.2, v=0.25, r=0.03)\n    movel(x, a=1.2, v=0.25, r=0.03)\n  end\nend\n",
+    )
+    .unwrap();
+    let mut min_speed = f64::INFINITY;
+    for i in 0..5000 {
+        c.step();
+        let v = c.st.actual_qd.iter().map(|x| x.abs()).fold(0.0, f64::max);
+        if i > 200 {
+            min_speed = min_speed.min(v);
+        }
+    }
+    assert_eq!(
+        c.st.runtime_state,
+        runtime_state::PLAYING,
+        "{:?}",
+        c.messages
+    );
+    // back-and-forth reverses direction: each reversal is a stop (path speed 0 at the turning
+    // point, a·dt in the cycles around it), and the program keeps going
+    assert!(min_speed < 0.01, "{min_speed}");
+    assert!(c.messages.iter().all(|m| m.level > 1), "{:?}", c.messages);
+}
