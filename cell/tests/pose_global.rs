@@ -38,7 +38,6 @@ fn part(name: &str, mesh: &cell::pose::mesh::Mesh, syms: Vec<Isometry3<f64>>) ->
 }
 
 #[test]
-#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see BENCHMARKS.md)"]
 fn global_registration_finds_parts_from_scratch() {
     let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
     for (name, mesh) in [
@@ -82,7 +81,6 @@ fn global_registration_finds_parts_from_scratch() {
 }
 
 #[test]
-#[ignore = "known failure: a wrong global hypothesis (block on the plate) passes the fitness/coverage thresholds; verification needs a free-space check (see BENCHMARKS.md)"]
 fn absent_part_is_not_found() {
     let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
     let block = synth::featured_block();
@@ -115,7 +113,7 @@ fn absent_part_is_not_found() {
 }
 
 #[test]
-#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see BENCHMARKS.md)"]
+#[ignore = "known failure: ICP (p2plane and GICP) started at the TRUE pose of the curved panel drifts ~50 mm along its arc, so refinement fails; PPF's best hypothesis is 9.5 mm MSSD from the truth (see BENCHMARKS.md)"]
 fn symmetric_part_is_found_not_ambiguous() {
     let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
     let panel = synth::curved_panel();
@@ -145,11 +143,10 @@ fn symmetric_part_is_found_not_ambiguous() {
         &with_syms.model.points,
         &syms,
     );
-    assert!(err < 0.001, "MSSD {:.3} mm", err * 1e3);
+    assert!(err < 0.001, "MSSD {:.3} mm: {loc:?}", err * 1e3);
 }
 
 #[test]
-#[ignore = "known failure: FPFH correspondences on these partial views are ~1 % inliers, RANSAC does not find the pose (see BENCHMARKS.md)"]
 fn several_parts_and_instances() {
     let t_camera_table = synth::camera_oblique(0.65, 0.5, -1.2);
     let block = synth::featured_block();
@@ -170,7 +167,9 @@ fn several_parts_and_instances() {
     let scene = prepare_scene(&cloud, &scene_cfg(&t_camera_table)).unwrap();
     let parts = [part("block", &block, vec![]), part("plate", &plate, vec![])];
     let found = localize_all(&parts, &scene, 3).unwrap();
-    let names: Vec<&str> = found.iter().map(|d| d.part.as_str()).collect();
+    // Detections come best first; which part is best is not fixed, so compare as a set.
+    let mut names: Vec<&str> = found.iter().map(|d| d.part.as_str()).collect();
+    names.sort();
     assert_eq!(names, ["block", "block", "plate"], "{found:#?}");
     for (truth, name) in [(b1, "block"), (b2, "block"), (p1, "plate")] {
         let ok = found.iter().any(|d| {

@@ -130,10 +130,31 @@ pub fn fpfh(points: &[[f32; 3]], normals: &[[f32; 3]], radius: f64, tree: &KdTre
         .collect()
 }
 
+/// Which global registration method a part uses.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GlobalMethod {
+    /// Point-pair-feature voting ([`super::ppf`]): the robust choice for CAD parts on partial
+    /// views.
+    #[default]
+    Ppf,
+    /// FPFH features and RANSAC ([`register_global`]).
+    Fpfh,
+}
+
 /// Global registration settings (lengths in metres).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct GlobalConfig {
+    pub method: GlobalMethod,
+    /// PPF: every `ref_step`-th scene feature point is a voting reference.
+    pub ref_step: usize,
+    /// PPF: how many vote clusters are pre-scored (fitness and free space on the feature
+    /// clouds) before the best `hypotheses` go to ICP.
+    pub candidates: usize,
+    /// PPF: model and scene sampling (and feature distance step) as a fraction of the part's
+    /// bounding-box diagonal.
+    pub ppf_sampling: f64,
     /// Voxel used for the feature clouds (model and scene).
     pub voxel: f64,
     /// FPFH radius (typically 5 voxels).
@@ -153,13 +174,17 @@ pub struct GlobalConfig {
 impl Default for GlobalConfig {
     fn default() -> Self {
         GlobalConfig {
+            method: GlobalMethod::Ppf,
+            ref_step: 2,
+            candidates: 60,
+            ppf_sampling: 0.04,
             voxel: 0.004,
             feature_radius: 0.02,
             inlier_distance: 0.006,
             edge_similarity: 0.9,
             max_iterations: 100_000,
             mutual: false,
-            hypotheses: 5,
+            hypotheses: 8,
             seed: 1,
         }
     }

@@ -4,14 +4,16 @@
 //! for several parts/instances remove the explained scene points and go on.
 
 use super::filter::{self, CropBox};
-use super::global::{register_global, GlobalConfig};
+use super::freespace::DepthMap;
+use super::global::{register_global, GlobalConfig, GlobalMethod};
 use super::icp::{
     default_layers, register, Convergence, IcpError, Layer, LayerReport, Model, Target,
 };
 use super::mesh::Mesh;
 use super::normals::estimate_normals;
+use super::ppf::{self, PpfModel};
 use super::sample::{sample_surface_spacing, SampleError};
-use super::verify::{decide, score, Score, Thresholds, Verdict};
+use super::verify::{decide, score_with_depth, Score, Thresholds, Verdict};
 use super::visibility::View;
 use cell_types::PointCloud;
 use nalgebra::Isometry3;
@@ -60,6 +62,35 @@ pub struct PreparedScene {
     pub cloud: PointCloud,
     pub target: Target,
     pub view: View,
+    /// The measured depth along each ray, from the whole (uncropped) capture: the free-space
+    /// evidence for verification.
+    pub depth: DepthMap,
+}
+
+/// The depth map of a raw capture, bins about 2.5 voxels wide at the mean range. Clouds over
+/// 400 k points are thinned by a stride first (the bins stay wider than the thinned spacing).
+pub fn depth_map(cloud: &PointCloud, view: &View, voxel: f64) -> DepthMap {
+    let stride = cloud.len().div_ceil(400_000).max(1);
+    let pts: Vec<[f32; 3]> = cloud
+        .points
+        .iter()
+        .step_by(stride)
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .copied()
+        .collect();
+    let t_camera_scene = view.t_scene_camera.inverse();
+    let probe = (pts.len() / 1000).max(1);
+    let (sum, n) = pts.iter().step_by(probe).fold((0.0, 0usize), |(s, n), p| {
+        let c = t_camera_scene * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        (s + c.coords.norm(), n + 1)
+    });
+    let mean_range = if n > 0 { sum / n as f64 } else { 1.0 };
+    let voxel = if voxel > 0.0 { voxel } else { 0.002 };
+    DepthMap::new(
+        &pts,
+        view,
+        2.5 * voxel * stride.min(2) as f64 / mean_range.max(1e-3),
+    )
 }
 
 /// Crop, clean, downsample and estimate normals.
@@ -89,6 +120,7 @@ pub fn prepare_scene(
         cloud: c,
         target,
         view: cfg.view.clone(),
+        depth: depth_map(cloud, &cfg.view, cfg.voxel),
     })
 }
 
@@ -122,6 +154,8 @@ pub struct Part {
     /// T_part_part transforms that leave the part unchanged.
     pub symmetries: Vec<Isometry3<f64>>,
     pub config: PartConfig,
+    /// The point-pair-feature table of `feature_model` (built when the method is PPF).
+    pub ppf: Option<PpfModel>,
 }
 
 impl Part {
@@ -152,13 +186,38 @@ impl Part {
         let model = Model::from_cloud(cloud)?;
         let feature_model =
             Model::from_cloud(&filter::voxel_downsample(cloud, config.global.voxel))?;
+        let ppf = match config.global.method {
+            GlobalMethod::Ppf => Some(PpfModel::from_cloud(cloud, config.global.ppf_sampling)?),
+            GlobalMethod::Fpfh => None,
+        };
         Ok(Part {
             name: name.to_string(),
             model,
             feature_model,
             symmetries,
             config,
+            ppf,
         })
+    }
+}
+
+impl Part {
+    /// Bounding-box diagonal of the model (m).
+    pub fn diameter(&self) -> f64 {
+        let (lo, hi) = self.model.points.iter().fold(
+            ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+            |(mut lo, mut hi), p| {
+                for k in 0..3 {
+                    lo[k] = lo[k].min(p[k]);
+                    hi[k] = hi[k].max(p[k]);
+                }
+                (lo, hi)
+            },
+        );
+        (0..3)
+            .map(|k| ((hi[k] - lo[k]) as f64).powi(2))
+            .sum::<f64>()
+            .sqrt()
     }
 }
 
@@ -183,19 +242,7 @@ pub fn localize(
 ) -> Result<Localization, LocalizeError> {
     let starts: Vec<Isometry3<f64>> = match init {
         Some(t) => vec![*t],
-        None => {
-            let feat_scene = if !scene.cloud.is_empty() {
-                let mut c = filter::voxel_downsample(&scene.cloud, part.config.global.voxel);
-                estimate_normals(&mut c, 12, scene.view.viewpoint());
-                Target::from_cloud(&c)?
-            } else {
-                return Err(LocalizeError::EmptyScene);
-            };
-            register_global(&part.feature_model, &feat_scene, &part.config.global)
-                .into_iter()
-                .map(|h| h.t_scene_model)
-                .collect()
-        }
+        None => global_hypotheses(part, scene)?,
     };
     let conv = Convergence::default();
     let mut candidates: Vec<(Isometry3<f64>, Score, Vec<LayerReport>)> = Vec::new();
@@ -209,12 +256,13 @@ pub fn localize(
             Some(&scene.view),
         ) {
             Ok(r) => {
-                let sc = score(
+                let sc = score_with_depth(
                     &part.model,
                     &scene.target,
                     &r.t_scene_model,
                     &part.config.thresholds,
                     Some(&scene.view),
+                    Some(&scene.depth),
                 );
                 candidates.push((r.t_scene_model, sc, r.layers));
             }
@@ -223,7 +271,11 @@ pub fn localize(
         }
     }
     let scored: Vec<(Isometry3<f64>, Score)> = candidates.iter().map(|c| (c.0, c.1)).collect();
-    let (best, verdict) = decide(&scored, &part.symmetries, &part.config.thresholds);
+    let mut th = part.config.thresholds.clone();
+    if th.ambiguity_radius <= 0.0 {
+        th.ambiguity_radius = part.diameter();
+    }
+    let (best, verdict) = decide(&scored, &part.symmetries, &th);
     let hypotheses = starts.len();
     Ok(match best {
         Some(b) => Localization {
@@ -249,11 +301,84 @@ pub fn localize(
                 rmse: 0.0,
                 coverage: 0.0,
                 visible_points: 0,
+                free_space: 0.0,
+                occluded_points: 0,
             },
             layers: Vec::new(),
             hypotheses,
         },
     })
+}
+
+/// Pose hypotheses from global registration (no initial pose), best first.
+///
+/// PPF: the vote clusters are pre-scored on the feature clouds (fitness within two voxels,
+/// free space against the measured depth) and the best `hypotheses` are returned; FPFH: the
+/// RANSAC hypotheses as they come.
+pub fn global_hypotheses(
+    part: &Part,
+    scene: &PreparedScene,
+) -> Result<Vec<Isometry3<f64>>, LocalizeError> {
+    if scene.cloud.is_empty() {
+        return Err(LocalizeError::EmptyScene);
+    }
+    let g = &part.config.global;
+    let Some(ppf_model) = part.ppf.as_ref().filter(|_| g.method == GlobalMethod::Ppf) else {
+        let mut c = filter::voxel_downsample(&scene.cloud, g.voxel);
+        estimate_normals(&mut c, 12, scene.view.viewpoint());
+        let feat_scene = Target::from_cloud(&c)?;
+        return Ok(register_global(&part.feature_model, &feat_scene, g)
+            .into_iter()
+            .map(|h| h.t_scene_model)
+            .collect());
+    };
+    // The prepared scene's normals (fine scale, toward the sensor) averaged per voxel.
+    let Some(scene_normals) = scene.target.normals.as_ref() else {
+        return Ok(Vec::new());
+    };
+    let (ppf_points, ppf_normals) =
+        ppf::downsample(&scene.target.points, scene_normals, ppf_model.sampling());
+    let ppf_tree = super::kdtree::KdTree3::new(&ppf_points);
+    let clusters = ppf::vote(
+        ppf_model,
+        &ppf_points,
+        &ppf_normals,
+        &ppf_tree,
+        g.ref_step,
+        (0.1 * ppf_model.diameter()).max(2.0 * ppf_model.sampling()),
+        15f64.to_radians(),
+    );
+    let feat_scene = Target::from_cloud(&filter::voxel_downsample(&scene.cloud, g.voxel))?;
+    let th = Thresholds {
+        inlier_distance: 2.0 * g.voxel,
+        ..part.config.thresholds.clone()
+    };
+    let mut scored: Vec<(f64, Isometry3<f64>)> = clusters
+        .iter()
+        .take(g.candidates.max(1))
+        .map(|h| {
+            let s = score_with_depth(
+                &part.feature_model,
+                &feat_scene,
+                &h.t_scene_model,
+                &th,
+                Some(&scene.view),
+                Some(&scene.depth),
+            );
+            // Explained surface, penalised by what lies in free space.
+            (
+                s.coverage * (1.0 - 4.0 * s.free_space).max(0.0),
+                h.t_scene_model,
+            )
+        })
+        .collect();
+    scored.sort_by(|a, b| b.0.total_cmp(&a.0));
+    Ok(scored
+        .into_iter()
+        .filter(|s| s.0 > 0.0)
+        .take(g.hypotheses.max(1))
+        .map(|s| s.1)
+        .collect())
 }
 
 /// One detection in a multi-part scene.
@@ -263,47 +388,69 @@ pub struct Detection {
     pub localization: Localization,
 }
 
-/// Localize every part, up to `max_instances` instances each, by global registration; after each
-/// found instance the scene points it explains (within 2 × its inlier distance) are removed.
-/// Returns the found (and ambiguous) detections; stops a part at its first NotFound.
+/// Localize every part, up to `max_instances` instances each, by global registration, greedily:
+/// each round localizes every part still in play in what is left of the scene, keeps the best
+/// detection (highest fitness, found before ambiguous), removes the scene points it explains
+/// (within 2 × its inlier distance) and goes on, until no part is found. A part is out of play
+/// after a NotFound or `max_instances` detections. The free-space evidence stays that of the
+/// whole capture.
 pub fn localize_all(
     parts: &[Part],
     scene: &PreparedScene,
     max_instances: usize,
 ) -> Result<Vec<Detection>, LocalizeError> {
     let mut cloud = scene.cloud.clone();
-    let mut out = Vec::new();
-    for part in parts {
-        for _ in 0..max_instances {
-            if cloud.len() < 10 {
-                break;
+    let mut out: Vec<Detection> = Vec::new();
+    let mut in_play = vec![max_instances > 0; parts.len()];
+    loop {
+        if cloud.len() < 10 {
+            break;
+        }
+        let current = PreparedScene {
+            target: Target::from_cloud(&cloud)?,
+            cloud: cloud.clone(),
+            view: scene.view.clone(),
+            depth: scene.depth.clone(),
+        };
+        let mut best: Option<(usize, Localization)> = None;
+        for (pi, part) in parts.iter().enumerate() {
+            if !in_play[pi] {
+                continue;
             }
-            let target = Target::from_cloud(&cloud)?;
-            let current = PreparedScene {
-                cloud: cloud.clone(),
-                target,
-                view: scene.view.clone(),
-            };
             let loc = localize(part, &current, None)?;
             if matches!(loc.verdict, Verdict::NotFound { .. }) {
-                break;
+                in_play[pi] = false;
+                continue;
             }
-            let explained = super::icp::explained_target_points(
-                &part.model,
-                &current.target,
-                &loc.t_scene_model,
-                2.0 * part.config.thresholds.inlier_distance,
-            );
-            let mut keep = vec![true; cloud.len()];
-            for i in explained {
-                keep[i] = false;
-            }
-            let idx: Vec<usize> = (0..cloud.len()).filter(|&i| keep[i]).collect();
-            cloud = filter::select(&cloud, &idx);
-            out.push(Detection {
-                part: part.name.clone(),
-                localization: loc,
+            let key = |l: &Localization| (u8::from(l.verdict.is_found()), l.score.fitness);
+            let better = best.as_ref().is_none_or(|(_, b)| {
+                let (kb, kl) = (key(b), key(&loc));
+                kl.0.cmp(&kb.0).then(kl.1.total_cmp(&kb.1)).is_gt()
             });
+            if better {
+                best = Some((pi, loc));
+            }
+        }
+        let Some((pi, loc)) = best else { break };
+        let part = &parts[pi];
+        let explained = super::icp::explained_target_points(
+            &part.model,
+            &current.target,
+            &loc.t_scene_model,
+            2.0 * part.config.thresholds.inlier_distance,
+        );
+        let mut keep = vec![true; cloud.len()];
+        for i in explained {
+            keep[i] = false;
+        }
+        let idx: Vec<usize> = (0..cloud.len()).filter(|&i| keep[i]).collect();
+        cloud = filter::select(&cloud, &idx);
+        out.push(Detection {
+            part: part.name.clone(),
+            localization: loc,
+        });
+        if out.iter().filter(|d| d.part == part.name).count() >= max_instances {
+            in_play[pi] = false;
         }
     }
     Ok(out)

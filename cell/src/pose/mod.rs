@@ -9,6 +9,7 @@
 
 pub mod filter;
 pub mod frames;
+pub mod freespace;
 pub mod global;
 pub mod icp;
 pub mod io;
@@ -17,6 +18,7 @@ pub mod localize;
 pub mod mesh;
 pub mod metrics;
 pub mod normals;
+pub mod ppf;
 pub mod sample;
 pub mod synth;
 pub mod verify;

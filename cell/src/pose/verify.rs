@@ -1,8 +1,11 @@
 //! Verification of a pose hypothesis: fitness, inlier RMSE and visible-surface coverage against
 //! per-part thresholds, giving Found, NotFound (with the failed criterion) or Ambiguous (a
 //! second hypothesis scores nearly as well at a pose that is not equivalent under the part's
-//! symmetries).
+//! symmetries). With the scene's [`DepthMap`], visible model points that would lie in front of
+//! the measured surface count against the pose (free space), and points hidden behind it do not
+//! count at all.
 
+use super::freespace::{DepthMap, RayState};
 use super::icp::{Model, Target};
 use super::visibility::View;
 use nalgebra::{Isometry3, Point3};
@@ -26,6 +29,15 @@ pub struct Thresholds {
     /// Poses closer than this (after symmetries) are the same detection.
     pub same_translation: f64,
     pub same_rotation: f64,
+    /// A runner-up only competes (makes the result ambiguous) when its origin is within this
+    /// distance (m) of the best one; farther away it explains other scene points (another
+    /// instance). 0 lets [`super::localize::localize`] use the model's diameter.
+    pub ambiguity_radius: f64,
+    /// Maximum fraction of the visible model points that may lie in measured free space.
+    pub max_free_space: f64,
+    /// A model point is in free space when it is this much (m) in front of the measured
+    /// surface on its ray (and occluded when this much behind).
+    pub free_space_tolerance: f64,
 }
 
 impl Default for Thresholds {
@@ -38,6 +50,9 @@ impl Default for Thresholds {
             ambiguity_margin: 0.05,
             same_translation: 0.005,
             same_rotation: 5f64.to_radians(),
+            ambiguity_radius: 0.0,
+            max_free_space: 0.03,
+            free_space_tolerance: 0.004,
         }
     }
 }
@@ -49,6 +64,11 @@ pub struct Score {
     pub rmse: f64,
     pub coverage: f64,
     pub visible_points: usize,
+    /// Fraction of the visible (not occluded) model points in measured free space.
+    pub free_space: f64,
+    /// Visible model points hidden behind the measured surface (reported; they still count as
+    /// unexplained in the fitness).
+    pub occluded_points: usize,
 }
 
 /// The decision.
@@ -66,7 +86,7 @@ impl Verdict {
     }
 }
 
-/// Score `model` at `t_scene_model` against `target`.
+/// Score `model` at `t_scene_model` against `target` (no free-space check).
 pub fn score(
     model: &Model,
     target: &Target,
@@ -74,19 +94,49 @@ pub fn score(
     th: &Thresholds,
     view: Option<&View>,
 ) -> Score {
+    score_with_depth(model, target, t_scene_model, th, view, None)
+}
+
+/// Score `model` at `t_scene_model` against `target`; with `depth` (the measured depth along
+/// each ray), model points in free space and occluded ones are counted.
+pub fn score_with_depth(
+    model: &Model,
+    target: &Target,
+    t_scene_model: &Isometry3<f64>,
+    th: &Thresholds,
+    view: Option<&View>,
+    depth: Option<&DepthMap>,
+) -> Score {
     let visible = model.visible(t_scene_model, view);
     let d2max = (th.inlier_distance * th.inlier_distance) as f32;
-    let (hits, sum) = visible
+    // (hits, sum of squared distances, occluded, in free space)
+    let (hits, sum, occluded, free) = visible
         .par_iter()
         .map(|&i| {
             let p = model.points[i];
             let q = t_scene_model * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            match target.tree.nearest(&[q.x as f32, q.y as f32, q.z as f32]) {
-                Some((_, d2)) if d2 <= d2max => (1usize, d2 as f64),
-                _ => (0, 0.0),
+            let hit = match target.tree.nearest(&[q.x as f32, q.y as f32, q.z as f32]) {
+                Some((_, d2)) if d2 <= d2max => Some(d2 as f64),
+                _ => None,
+            };
+            let state = match (hit, depth) {
+                (None, Some(d)) => d.classify(&q, th.free_space_tolerance),
+                _ => RayState::Consistent,
+            };
+            match (hit, state) {
+                (Some(d2), _) => (1usize, d2, 0usize, 0usize),
+                (None, RayState::Occluded) => (0, 0.0, 1, 0),
+                (None, RayState::InFreeSpace) => (0, 0.0, 0, 1),
+                _ => (0, 0.0, 0, 0),
             }
         })
-        .reduce(|| (0, 0.0), |a, b| (a.0 + b.0, a.1 + b.1));
+        .reduce(
+            || (0, 0.0, 0, 0),
+            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
+        );
+    // Occluded points stay in the fitness denominator: "hidden behind the measured surface"
+    // is also what a pose sunk into the table or sliding off a real part looks like.
+    let seen = visible.len() - occluded;
     Score {
         fitness: if visible.is_empty() {
             0.0
@@ -100,6 +150,12 @@ pub fn score(
         },
         coverage: hits as f64 / model.points.len().max(1) as f64,
         visible_points: visible.len(),
+        free_space: if seen == 0 {
+            0.0
+        } else {
+            free as f64 / seen as f64
+        },
+        occluded_points: occluded,
     }
 }
 
@@ -136,6 +192,13 @@ pub fn accept(s: &Score, th: &Thresholds) -> Result<(), String> {
             th.max_rmse * 1e3
         ));
     }
+    if s.free_space > th.max_free_space {
+        return Err(format!(
+            "{:.1} % of the visible model lies in front of the measured surface (free space; at most {:.1} %)",
+            s.free_space * 100.0,
+            th.max_free_space * 100.0
+        ));
+    }
     if s.coverage < th.min_coverage {
         return Err(format!(
             "coverage {:.3} below {:.3}",
@@ -162,10 +225,13 @@ pub fn decide(
         );
     }
     let mut order: Vec<usize> = (0..candidates.len()).collect();
+    // Accepted candidates first (a high fitness in free space is no evidence), then fitness.
     order.sort_by(|&a, &b| {
         let (sa, sb) = (&candidates[a].1, &candidates[b].1);
-        sb.fitness
-            .total_cmp(&sa.fitness)
+        accept(sa, th)
+            .is_err()
+            .cmp(&accept(sb, th).is_err())
+            .then(sb.fitness.total_cmp(&sa.fitness))
             .then(sa.rmse.total_cmp(&sb.rmse))
     });
     let best = order[0];
@@ -174,7 +240,11 @@ pub fn decide(
     }
     for &o in &order[1..] {
         let (t, s) = &candidates[o];
+        let near = th.ambiguity_radius <= 0.0
+            || (t.translation.vector - candidates[best].0.translation.vector).norm()
+                <= th.ambiguity_radius;
         if accept(s, th).is_ok()
+            && near
             && s.fitness >= candidates[best].1.fitness - th.ambiguity_margin
             && !same_pose(&candidates[best].0, t, symmetries, th)
         {
@@ -207,6 +277,8 @@ mod tests {
             rmse: 0.0005,
             coverage: 0.3,
             visible_points: 100,
+            free_space: 0.0,
+            occluded_points: 0,
         }
     }
 
