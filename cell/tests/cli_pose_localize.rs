@@ -1,0 +1,135 @@
+//! `cell pose localize` end to end through the binary: a sampled block model in a synthetic
+//! structured-light scene, with and without --init, and bad files.
+
+use cell::pose::io;
+use cell::pose::metrics::pose_error;
+use cell::pose::sample::sample_surface_spacing;
+use cell::pose::synth;
+use cell_types::Pose;
+use nalgebra::{Isometry3, Vector3};
+use serde_json::Value;
+use std::path::PathBuf;
+use std::process::Command;
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("cell_cli_pose_{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+fn run(args: &[&str]) -> (i32, String, String) {
+    let o = Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args(args)
+        .output()
+        .unwrap();
+    (
+        o.status.code().unwrap_or(-1),
+        String::from_utf8_lossy(&o.stdout).into(),
+        String::from_utf8_lossy(&o.stderr).into(),
+    )
+}
+
+/// Writes model.ply (block samples with normals, part frame) and scene.ply (the block on no
+/// table, seen obliquely; camera frame). Returns the true T_scene_model.
+fn fixture() -> (String, String, Isometry3<f64>) {
+    let block = synth::featured_block();
+    let model = sample_surface_spacing(&block, 0.0015, 400_000, 1, "part").unwrap();
+    let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
+    let t_camera_part =
+        t_camera_table * Isometry3::new(Vector3::new(0.02, -0.01, 0.0), Vector3::z() * 0.7);
+    let opts = synth::SceneOptions {
+        noise: 0.0002,
+        table: false,
+        seed: 3,
+        ..Default::default()
+    };
+    let scene = synth::scene(&[(&block, t_camera_part)], &t_camera_table, &opts);
+    let (m, s) = (tmp("model.ply"), tmp("scene.ply"));
+    io::write_cloud(&m, &model).unwrap();
+    io::write_cloud(&s, &scene).unwrap();
+    (
+        m.to_string_lossy().into(),
+        s.to_string_lossy().into(),
+        t_camera_part,
+    )
+}
+
+fn pose_of(doc: &Value) -> Isometry3<f64> {
+    serde_json::from_value::<Pose>(doc["pose"].clone())
+        .expect("pose field is a pose")
+        .0
+}
+
+fn check_shape(doc: &Value) {
+    for k in ["pose", "fitness", "rmse", "layers"] {
+        assert!(doc.get(k).is_some(), "missing {k}: {doc}");
+    }
+    assert!(doc["fitness"].as_f64().unwrap() > 0.6, "{doc}");
+    assert!(doc["rmse"].as_f64().unwrap() < 0.0015, "{doc}");
+    let layers = doc["layers"].as_array().unwrap();
+    assert_eq!(layers.len(), 3, "{doc}");
+    assert!(layers.iter().all(|l| l.get("max_distance").is_some()));
+    assert_eq!(doc["status"], "found", "{doc}");
+}
+
+#[test]
+fn localizes_with_and_without_init() {
+    let (model, scene, truth) = fixture();
+    // With an initial pose 40 mm / 10° off.
+    let init = truth * Isometry3::new(Vector3::new(0.03, -0.02, 0.015), Vector3::z() * 0.17);
+    let init_path = tmp("init.json");
+    std::fs::write(&init_path, serde_json::to_string(&Pose(init)).unwrap()).unwrap();
+    let args_init = [
+        "pose",
+        "localize",
+        "--model",
+        &model,
+        "--scene",
+        &scene,
+        "--voxel",
+        "0.0015",
+        "--spacing",
+        "0.0015",
+        "--init",
+        init_path.to_str().unwrap(),
+        "--json",
+    ];
+    let (code, out, err) = run(&args_init);
+    assert_eq!(code, 0, "{err}");
+    let doc: Value = serde_json::from_str(&out).unwrap();
+    check_shape(&doc);
+    let (dt, dr) = pose_error(&pose_of(&doc), &truth);
+    assert!(dt < 0.0005 && dr < 0.1f64.to_radians(), "{dt} {dr}");
+    // From the model alone (global registration).
+    let (code, out, err) = run(&args_init[..args_init.len() - 3]
+        .iter()
+        .chain(&["--json"])
+        .copied()
+        .collect::<Vec<_>>());
+    assert_eq!(code, 0, "{err}");
+    let doc: Value = serde_json::from_str(&out).unwrap();
+    check_shape(&doc);
+    let (dt, dr) = pose_error(&pose_of(&doc), &truth);
+    assert!(dt < 0.0005 && dr < 0.1f64.to_radians(), "{dt} {dr}");
+}
+
+#[test]
+fn bad_files_exit_1_naming_file_and_problem() {
+    let bad = tmp("bad.ply");
+    std::fs::write(
+        &bad,
+        "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nend_header\n1\n",
+    )
+    .unwrap();
+    let missing = tmp("missing.ply");
+    let (model, _, _) = fixture();
+    for (m, s, what) in [
+        (model.as_str(), bad.to_str().unwrap(), "bad.ply"),
+        (model.as_str(), missing.to_str().unwrap(), "missing.ply"),
+        (bad.to_str().unwrap(), model.as_str(), "bad.ply"),
+    ] {
+        let (code, _, err) = run(&["pose", "localize", "--model", m, "--scene", s]);
+        assert_eq!(code, 1, "{err}");
+        assert!(err.contains(what), "{err}");
+    }
+}
