@@ -1,4 +1,5 @@
 //! placeholder
+pub mod cell;
 pub mod controller;
 pub mod parts;
 pub mod sensors;

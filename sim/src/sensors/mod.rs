@@ -6,8 +6,10 @@
 //! RealSense right imager sit at `T_camera_projector` = translation `(baseline, 0, 0)`.
 
 pub mod bvh;
+pub mod device;
 
 pub use bvh::{Checker, Instance, Material, MeshBvh, Scene};
+pub use device::{RobotSample, RobotStateSource, SimSensorDevice};
 
 use cell_types::{Intrinsics, PointCloud};
 use nalgebra::{Isometry3, Point3, Vector3};

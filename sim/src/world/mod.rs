@@ -71,6 +71,7 @@ struct StaticObject {
 pub struct World {
     pub seed: u64,
     robot: Robot,
+    base_link_name: String,
     flange_link: usize,
     /// `T_base_root` of the URDF root link.
     t_base_root: Isometry3<f64>,
@@ -460,6 +461,7 @@ impl World {
             q: q.clone(),
             q_cmd: q,
             robot,
+            base_link_name: desc.robot.base_link.clone(),
             flange_link,
             t_base_root,
             time: 0.0,
@@ -476,6 +478,11 @@ impl World {
         };
         world.step(0.0);
         Ok(world)
+    }
+
+    /// Name of the frame every pose of the world is in (the robot's `base_link`).
+    pub fn base_link(&self) -> &str {
+        &self.base_link_name
     }
 
     pub fn robot(&self) -> &Robot {
