@@ -199,6 +199,19 @@ impl MeshBvh {
         }
     }
 
+    /// Node count, largest leaf and mean leaf size (triangles): for diagnosing slow casts.
+    pub fn stats(&self) -> (usize, usize, f64) {
+        let leaves: Vec<usize> = self
+            .nodes
+            .iter()
+            .filter(|n| n.count > 0)
+            .map(|n| n.count as usize)
+            .collect();
+        let max = leaves.iter().copied().max().unwrap_or(0);
+        let mean = leaves.iter().sum::<usize>() as f64 / leaves.len().max(1) as f64;
+        (self.nodes.len(), max, mean)
+    }
+
     pub fn triangle_count(&self) -> usize {
         self.tris.len()
     }
@@ -211,70 +224,92 @@ impl MeshBvh {
 
     /// Nearest hit of the ray `o + t·d` (d unit) with `t` in `(0, tmax)`.
     pub fn cast(&self, o: &V3, d: &V3, tmax: f32) -> Option<Hit> {
+        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        let (t, k) = self.traverse(o, d, &inv_d, tmax, false)?;
+        let [_, e1, e2] = self.tris[k];
+        let mut n = e1.cross(&e2).normalize();
+        if n.dot(d) > 0.0 {
+            n = -n;
+        }
+        Some(Hit {
+            t,
+            triangle: self.ids[k],
+            normal: n.into(),
+        })
+    }
+
+    /// Whether the ray `o + t·d` hits anything with `t` in `(0, tmax)`; stops at the first hit
+    /// found (shadow rays need no nearest hit).
+    pub fn any_hit(&self, o: &V3, d: &V3, tmax: f32) -> bool {
+        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        self.traverse(o, d, &inv_d, tmax, true).is_some()
+    }
+
+    /// Front-to-back traversal. Children are box-tested once, when their parent is opened; the
+    /// stack keeps their entry distance so that a node is skipped without a second box test
+    /// once a nearer hit is known.
+    #[inline]
+    fn traverse(&self, o: &V3, d: &V3, inv_d: &V3, tmax: f32, any: bool) -> Option<(f32, usize)> {
         if self.tris.is_empty() {
             return None;
         }
-        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        // A ray that misses the root box misses everything (most rays of a scene do).
+        let root = self.nodes.first()?;
+        let t_root = root.bb.hit(o, inv_d, tmax)?;
         let mut best: Option<(f32, usize)> = None;
         let mut tbest = tmax;
-        let mut stack = [0u32; 64];
-        let mut sp = 0;
-        // A ray that misses the root box misses everything.
-        self.nodes[0].bb.hit(o, &inv_d, tbest)?;
-        stack[sp] = 0;
-        sp += 1;
+        let mut stack = [(0u32, 0f32); 64];
+        stack[0] = (0, t_root);
+        let mut sp = 1;
         while sp > 0 {
             sp -= 1;
-            let node = &self.nodes[stack[sp] as usize];
-            if node.bb.hit(o, &inv_d, tbest).is_none() {
+            let (ni, t_entry) = stack[sp];
+            if t_entry >= tbest {
                 continue;
             }
+            let node = &self.nodes[ni as usize];
             if node.count > 0 {
                 for k in node.first as usize..(node.first + node.count) as usize {
                     if let Some(t) = intersect(&self.tris[k], o, d) {
                         if t < tbest {
                             tbest = t;
                             best = Some((t, k));
+                            if any {
+                                return best;
+                            }
                         }
                     }
                 }
             } else {
-                let (l, r) = (node.first as usize, node.first as usize + 1);
-                let tl = self.nodes[l].bb.hit(o, &inv_d, tbest);
-                let tr = self.nodes[r].bb.hit(o, &inv_d, tbest);
+                let (l, r) = (node.first, node.first + 1);
+                let tl = self.nodes[l as usize].bb.hit(o, inv_d, tbest);
+                let tr = self.nodes[r as usize].bb.hit(o, inv_d, tbest);
                 match (tl, tr) {
                     (Some(a), Some(b)) => {
-                        let (near, far) = if a <= b { (l, r) } else { (r, l) };
+                        let (near, far) = if a <= b {
+                            ((l, a), (r, b))
+                        } else {
+                            ((r, b), (l, a))
+                        };
                         if sp + 2 <= stack.len() {
-                            stack[sp] = far as u32;
-                            stack[sp + 1] = near as u32;
+                            stack[sp] = far;
+                            stack[sp + 1] = near;
                             sp += 2;
                         }
                     }
-                    (Some(_), None) if sp < stack.len() => {
-                        stack[sp] = l as u32;
+                    (Some(a), None) if sp < stack.len() => {
+                        stack[sp] = (l, a);
                         sp += 1;
                     }
-                    (None, Some(_)) if sp < stack.len() => {
-                        stack[sp] = r as u32;
+                    (None, Some(b)) if sp < stack.len() => {
+                        stack[sp] = (r, b);
                         sp += 1;
                     }
                     _ => {}
                 }
             }
         }
-        best.map(|(t, k)| {
-            let [_, e1, e2] = self.tris[k];
-            let mut n = e1.cross(&e2).normalize();
-            if n.dot(d) > 0.0 {
-                n = -n;
-            }
-            Hit {
-                t,
-                triangle: self.ids[k],
-                normal: n.into(),
-            }
-        })
+        best
     }
 }
 
@@ -436,7 +471,22 @@ impl Scene {
             return false;
         }
         let d = d / len;
-        self.cast(&(a + d * eps), &d, len - 2.0 * eps).is_some()
+        let o = a + d * eps;
+        let tmax = len - 2.0 * eps;
+        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        self.instances.iter().zip(&self.placed).any(|(inst, pl)| {
+            (Aabb {
+                lo: pl.lo,
+                hi: pl.hi,
+            })
+            .hit(&o, &inv_d, tmax)
+            .is_some()
+                && inst.mesh.any_hit(
+                    &(pl.to_local * Point3::from(o)).coords,
+                    &(pl.to_local.rotation * d),
+                    tmax,
+                )
+        })
     }
 }
 
@@ -477,6 +527,8 @@ mod tests {
             );
             let d = (target - o).normalize();
             let want = brute(&o, &d);
+            assert_eq!(bvh.any_hit(&o, &d, f32::INFINITY), want.is_finite());
+            assert_eq!(bvh.any_hit(&o, &d, want * 0.999), false);
             match bvh.cast(&o, &d, f32::INFINITY) {
                 Some(h) => {
                     hits += 1;
