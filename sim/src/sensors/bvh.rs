@@ -528,7 +528,7 @@ mod tests {
             let d = (target - o).normalize();
             let want = brute(&o, &d);
             assert_eq!(bvh.any_hit(&o, &d, f32::INFINITY), want.is_finite());
-            assert_eq!(bvh.any_hit(&o, &d, want * 0.999), false);
+            assert!(!bvh.any_hit(&o, &d, want * 0.999));
             match bvh.cast(&o, &d, f32::INFINITY) {
                 Some(h) => {
                     hits += 1;
