@@ -2,5 +2,6 @@
 pub mod cell;
 pub mod controller;
 pub mod parts;
+pub mod peripherals;
 pub mod sensors;
 pub mod world;
