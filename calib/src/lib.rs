@@ -8,13 +8,16 @@
 
 pub mod certificate;
 pub mod detect;
+pub mod epnp;
 pub mod handeye;
 pub mod intrinsics;
 pub mod lm;
 pub mod pnp;
 pub mod refine;
+pub mod registration;
 pub mod render;
 pub mod se3;
+pub mod sqpnp;
 pub mod synth;
 
 pub use handeye::{solve_pairs, HandEyeOptions, HandEyeSolution, Method, PosePair, Setup};

@@ -109,6 +109,46 @@ pub fn pose_from_homography(h: &Matrix3<f64>) -> Isometry3<f64> {
     iso(&r, &(h3 * lambda))
 }
 
+/// How the initial pose is found before Levenberg-Marquardt (and inside RANSAC).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum PnpMethod {
+    /// Homography (Zhang) for planar objects with z = 0, DLT otherwise (≥ 6 points).
+    #[default]
+    Linear,
+    /// EPnP (Lepetit et al.), planar or not.
+    Epnp,
+    /// SQPnP (Terzakis & Lourakis), planar or not.
+    Sqpnp,
+}
+
+impl PnpMethod {
+    pub fn parse(s: &str) -> Option<PnpMethod> {
+        match s.to_ascii_lowercase().as_str() {
+            "linear" | "dlt" | "homography" => Some(PnpMethod::Linear),
+            "epnp" => Some(PnpMethod::Epnp),
+            "sqpnp" => Some(PnpMethod::Sqpnp),
+            _ => None,
+        }
+    }
+
+    /// Points a minimal RANSAC sample holds.
+    pub fn minimal_points(&self, planar: bool) -> usize {
+        match (self, planar) {
+            (PnpMethod::Linear, false) => 6,
+            _ => 4,
+        }
+    }
+
+    /// Initial pose from undistorted normalised image coordinates, no refinement.
+    pub fn initial_pose(&self, obj: &[Vector3<f64>], norm: &[[f64; 2]]) -> Option<Isometry3<f64>> {
+        match self {
+            PnpMethod::Linear => initial_pose(obj, norm),
+            PnpMethod::Epnp => crate::epnp::epnp(obj, norm).ok(),
+            PnpMethod::Sqpnp => crate::sqpnp::sqpnp(obj, norm).ok(),
+        }
+    }
+}
+
 /// Initial pose from correspondences in undistorted normalised coordinates: homography for planar
 /// objects (all z = 0), DLT otherwise (≥ 6 points).
 fn initial_pose(obj: &[Vector3<f64>], norm: &[[f64; 2]]) -> Option<Isometry3<f64>> {
@@ -197,11 +237,22 @@ fn check_input(obj: &[Vector3<f64>], px: &[[f64; 2]]) -> Result<(), CalibError> 
     Ok(())
 }
 
-/// PnP on all correspondences.
+/// PnP on all correspondences (linear initialisation, see [`solve_pnp_with`]).
 pub fn solve_pnp(
     k: &Intrinsics,
     obj: &[Vector3<f64>],
     px: &[[f64; 2]],
+) -> Result<PnpResult, CalibError> {
+    solve_pnp_with(k, obj, px, PnpMethod::Linear)
+}
+
+/// PnP on all correspondences: `method`'s initial pose, then Levenberg-Marquardt on the pixel
+/// reprojection error (distortion included).
+pub fn solve_pnp_with(
+    k: &Intrinsics,
+    obj: &[Vector3<f64>],
+    px: &[[f64; 2]],
+    method: PnpMethod,
 ) -> Result<PnpResult, CalibError> {
     check_input(obj, px)?;
     let norm: Vec<[f64; 2]> = px
@@ -211,8 +262,10 @@ pub fn solve_pnp(
             [x, y]
         })
         .collect();
-    let init = initial_pose(obj, &norm).ok_or_else(|| {
-        CalibError::Solver("PnP initialisation failed (points collinear?)".into())
+    let init = method.initial_pose(obj, &norm).ok_or_else(|| {
+        CalibError::Solver(format!(
+            "PnP initialisation ({method:?}) failed (points collinear?)"
+        ))
     })?;
     let pose = refine_pose(k, init, obj, px, Loss::Squared);
     let r = reprojection(k, &pose, obj, px);
@@ -224,7 +277,7 @@ pub fn solve_pnp(
 }
 
 /// PnP with RANSAC over points (minimal sets of 4 for planar objects, 6 otherwise); inliers
-/// reproject within `threshold_px`.
+/// reproject within `threshold_px`. Linear initialisation, see [`solve_pnp_ransac_with`].
 pub fn solve_pnp_ransac(
     k: &Intrinsics,
     obj: &[Vector3<f64>],
@@ -233,7 +286,35 @@ pub fn solve_pnp_ransac(
     iterations: usize,
     seed: u64,
 ) -> Result<PnpResult, CalibError> {
+    solve_pnp_ransac_with(
+        k,
+        obj,
+        px,
+        threshold_px,
+        iterations,
+        seed,
+        PnpMethod::Linear,
+    )
+}
+
+/// PnP with RANSAC over points: minimal samples solved by `method`
+/// ([`PnpMethod::minimal_points`]), the consensus refit by `method` and Levenberg-Marquardt
+/// with a Huber loss; inliers reproject within `threshold_px`.
+pub fn solve_pnp_ransac_with(
+    k: &Intrinsics,
+    obj: &[Vector3<f64>],
+    px: &[[f64; 2]],
+    threshold_px: f64,
+    iterations: usize,
+    seed: u64,
+    method: PnpMethod,
+) -> Result<PnpResult, CalibError> {
     check_input(obj, px)?;
+    if !(threshold_px.is_finite() && threshold_px > 0.0) {
+        return Err(CalibError::Input(format!(
+            "RANSAC threshold must be a positive number of pixels, got {threshold_px}"
+        )));
+    }
     let norm: Vec<[f64; 2]> = px
         .iter()
         .map(|p| {
@@ -242,14 +323,14 @@ pub fn solve_pnp_ransac(
         })
         .collect();
     let planar = obj.iter().all(|p| p.z.abs() < 1e-12);
-    let m = if planar { 4 } else { 6 };
+    let m = method.minimal_points(planar);
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut best: Vec<usize> = Vec::new();
     for _ in 0..iterations.max(1) {
         let idx = sample(&mut rng, obj.len(), m).into_vec();
         let o: Vec<Vector3<f64>> = idx.iter().map(|&i| obj[i]).collect();
         let n: Vec<[f64; 2]> = idx.iter().map(|&i| norm[i]).collect();
-        let Some(pose) = initial_pose(&o, &n) else {
+        let Some(pose) = method.initial_pose(&o, &n) else {
             continue;
         };
         let r = reprojection(k, &pose, obj, px);
@@ -275,8 +356,9 @@ pub fn solve_pnp_ransac(
         let o: Vec<Vector3<f64>> = inl.iter().map(|&i| obj[i]).collect();
         let p: Vec<[f64; 2]> = inl.iter().map(|&i| px[i]).collect();
         let n: Vec<[f64; 2]> = inl.iter().map(|&i| norm[i]).collect();
-        let init =
-            initial_pose(&o, &n).ok_or_else(|| CalibError::Solver("PnP refit failed".into()))?;
+        let init = method
+            .initial_pose(&o, &n)
+            .ok_or_else(|| CalibError::Solver("PnP refit failed".into()))?;
         pose = refine_pose(k, init, &o, &p, Loss::Huber(threshold_px / 2.0));
         let r = reprojection(k, &pose, obj, px);
         inl = (0..obj.len())
