@@ -7,6 +7,7 @@
 //! plane, corner k at ((k % cols)·square, (k / cols)·square, 0).
 
 pub mod certificate;
+pub mod cloud_corners;
 pub mod detect;
 pub mod epnp;
 pub mod handeye;
