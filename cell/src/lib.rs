@@ -1,5 +1,6 @@
 //! The cell controller: cell description, the pose pipeline, jobs, the calibration routine, the
 //! startup service and the command-line interface.
 
+pub mod calibrate;
 pub mod cli;
 pub mod pose;

@@ -1,0 +1,128 @@
+//! The calibration routine end to end on the simulated world (structured-light sensor on the
+//! flange, the demo cell's board): plan, move, capture, detect, solve, verify, write.
+
+use calib::se3::pose_error;
+use cell::calibrate::sim_adapter::{WorldMotion, WorldSensor};
+use cell::calibrate::{
+    execute, plan_views, write_calibration, CellContext, PlanOptions, RoutineOptions, WriteOutcome,
+};
+use cell_types::cell::CellDescription;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use sim::world::World;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+fn demo_cell() -> CellDescription {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
+    CellDescription::load(&p).unwrap()
+}
+
+#[test]
+fn routine_on_the_simulated_cell_meets_the_quality_bar() {
+    let desc = demo_cell();
+    let mut ctx = CellContext::new(&desc, Some("zivid"), 500).unwrap();
+    // The planner only needs the nominal mounting roughly: plan from one that is 4 mm and 1° off.
+    ctx.nominal.camera *= Isometry3::from_parts(
+        Translation3::new(0.004, -0.002, 0.001),
+        UnitQuaternion::from_euler_angles(0.01, -0.012, 0.008),
+    );
+    let world = Arc::new(Mutex::new(World::new(&desc, None).unwrap()));
+    let q0 = world.lock().unwrap().joints().to_vec();
+    let mut sensor = WorldSensor::new(world.clone(), "zivid").unwrap();
+    let k = drivers::sensor::Sensor::intrinsics(&sensor);
+    let (plan, rejected) = plan_views(
+        &ctx.ik,
+        &ctx.model,
+        &ctx.nominal,
+        &ctx.board,
+        &k,
+        &q0,
+        &PlanOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(plan.len(), 15, "rejected: {rejected:#?}");
+    // Tilts about both in-plane axes.
+    let span = |i: usize| {
+        let v: Vec<f64> = plan.iter().map(|p| p.tilt[i]).collect();
+        v.iter().cloned().fold(f64::MIN, f64::max) - v.iter().cloned().fold(f64::MAX, f64::min)
+    };
+    assert!(
+        span(0) > 0.5 && span(1) > 0.5,
+        "tilt spans {} {}",
+        span(0),
+        span(1)
+    );
+
+    let mut motion = WorldMotion(world.clone());
+    let mut log = Vec::new();
+    let opts = RoutineOptions {
+        setup: ctx.nominal.setup,
+        board: ctx.board,
+        holdout_every: 5,
+        capture_timeout: Duration::from_secs(10),
+        robot_id: ctx.robot_id.clone(),
+        sensor_name: ctx.sensor.clone(),
+    };
+    let fk = |q: &[f64]| ctx.fk(q);
+    let doc = execute(&mut motion, &mut sensor, &fk, &plan, &opts, &mut |p| {
+        log.push(p.to_string())
+    })
+    .unwrap();
+    eprintln!("{}", log.join("\n"));
+    assert!(
+        log.iter().filter(|l| l.contains("captured")).count() == 15,
+        "{log:#?}"
+    );
+    assert!(
+        log.iter()
+            .any(|l| l.starts_with("verified on 3 held-back views")),
+        "{log:#?}"
+    );
+
+    let est: cell_types::Pose = serde_json::from_value(doc["T_flange_camera"].clone()).unwrap();
+    let truth = world.lock().unwrap().t_flange_camera("zivid").unwrap();
+    let (mm, rad) = pose_error(&est.0, &truth);
+    eprintln!(
+        "T_flange_camera error: {:.4} mm, {:.5} deg",
+        mm * 1e3,
+        rad.to_degrees()
+    );
+    assert!(
+        mm <= 0.2e-3 && rad.to_degrees() <= 0.02,
+        "{} mm {} deg",
+        mm * 1e3,
+        rad.to_degrees()
+    );
+    let target: cell_types::Pose = serde_json::from_value(doc["T_base_target"].clone()).unwrap();
+    let (tmm, _) = pose_error(&target.0, &world.lock().unwrap().t_base_target().unwrap());
+    assert!(tmm < 1e-3, "T_base_target {} mm", tmm * 1e3);
+    for key in [
+        "date",
+        "method",
+        "robot",
+        "sensor",
+        "residuals",
+        "verification",
+    ] {
+        assert!(!doc[key].is_null(), "calibration file lacks {key}");
+    }
+    assert!(doc["verification"]["rms_px"].as_f64().unwrap() < 0.5);
+
+    // Written, and not replaced by a worse one without force.
+    let dir = std::env::temp_dir().join(format!("cell-calibrate-{}", std::process::id()));
+    let path = dir.join("zivid.json");
+    let _ = std::fs::remove_file(&path);
+    assert_eq!(
+        write_calibration(&path, &doc, false).unwrap(),
+        WriteOutcome::Written
+    );
+    let mut worse = doc.clone();
+    worse["verification"]["rms_px"] = serde_json::json!(5.0);
+    assert!(write_calibration(&path, &worse, false)
+        .unwrap_err()
+        .to_string()
+        .contains("--force"));
+    assert!(write_calibration(&path, &worse, true).is_ok());
+    let _ = std::fs::remove_dir_all(&dir);
+}
