@@ -92,6 +92,41 @@ fn cert_json(c: Result<Certificate, calib::CalibError>) -> Value {
     }
 }
 
+/// Mixed-up conventions: when the pairs fit the declared setup badly (residual RMS above 2 mm or
+/// 0.5°) but the other setup ten times better, the input's `setup` (or its transforms' direction)
+/// is wrong; say so instead of returning a wrong calibration.
+fn check_setup(
+    setup: Setup,
+    pairs: &[PosePair],
+    method: Method,
+    opts: &HandEyeOptions,
+    rms_mm: f64,
+    rms_deg: f64,
+) -> anyhow::Result<()> {
+    if rms_mm <= 2.0 && rms_deg <= 0.5 {
+        return Ok(());
+    }
+    let other = match setup {
+        Setup::EyeInHand => Setup::EyeToHand,
+        Setup::EyeToHand => Setup::EyeInHand,
+    };
+    let Ok(alt) = solve_pairs(other, pairs, method, opts) else {
+        return Ok(());
+    };
+    let res = calib::handeye::pair_residuals(&alt, pairs);
+    let n = res.len().max(1) as f64;
+    let mm = (res.iter().map(|r| r.mm * r.mm).sum::<f64>() / n).sqrt();
+    let deg = (res.iter().map(|r| r.deg * r.deg).sum::<f64>() / n).sqrt();
+    if mm * 10.0 < rms_mm && deg * 10.0 < rms_deg.max(1e-9) {
+        anyhow::bail!(
+            "setup: the pairs do not fit {:?} ({rms_mm:.2} mm, {rms_deg:.3}° RMS residual) but fit {:?} ({mm:.3} mm, {deg:.4}°): check \"setup\" and that every pose is T_base_flange and T_camera_target",
+            serde_json::to_value(setup).unwrap_or_default(),
+            serde_json::to_value(other).unwrap_or_default()
+        );
+    }
+    Ok(())
+}
+
 fn handeye(a: &HandeyeArgs, json_out: bool) -> anyhow::Result<()> {
     let path = a.input.display().to_string();
     let text = std::fs::read_to_string(&a.input).with_context(|| format!("{path}: cannot read"))?;
@@ -138,6 +173,15 @@ fn handeye(a: &HandeyeArgs, json_out: bool) -> anyhow::Result<()> {
             let rms = |f: &dyn Fn(&calib::handeye::PairResidual) -> f64| {
                 (res.iter().map(|r| f(r).powi(2)).sum::<f64>() / res.len() as f64).sqrt()
             };
+            check_setup(
+                setup,
+                pairs,
+                method.unwrap_or(Method::Park),
+                &opts,
+                rms(&|r| r.mm),
+                rms(&|r| r.deg),
+            )
+            .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
             json!({
                 "setup": setup,
                 "method": a.method,

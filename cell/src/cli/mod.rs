@@ -6,6 +6,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod calib_cmd;
+pub mod calibrate;
 pub mod pose_localize;
 pub mod program_time;
 pub mod robot_check;
@@ -34,6 +35,8 @@ pub enum Command {
     /// Hand-eye calibration and calibration-target detection.
     #[command(subcommand)]
     Calib(calib_cmd::CalibCommand),
+    /// The hand-eye calibration routine: plan views, move, capture, solve, verify, write.
+    Calibrate(calibrate::CalibrateArgs),
     /// Pose estimation of parts in point clouds.
     #[command(subcommand)]
     Pose(PoseCommand),
@@ -87,6 +90,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Robot(RobotCommand::Ik(a)) => robot_ik::run(&a, json),
         Command::Robot(RobotCommand::Check(a)) => robot_check::run(&a, json),
         Command::Calib(c) => calib_cmd::run(&c, json),
+        Command::Calibrate(a) => calibrate::run(&a, json),
         Command::Pose(PoseCommand::Localize(a)) => pose_localize::run(&a, json),
         Command::Program(ProgramCommand::Time(a)) => program_time::run(&a, json),
         Command::Sim(a) => sim_cmd::run(&a, json),
