@@ -391,6 +391,14 @@ pub fn detect_checkerboard(
             format!("found a {gw}x{gh} board, expected {cols}x{rows} (check --pattern)")
         } else if full && gw * gh == cols * rows {
             format!("found a {gw}x{gh} grid, expected {cols}x{rows} (check --pattern)")
+        } else if !full && grid.len() >= cols * rows {
+            // As many corners as the board has, but they do not close into a rectangle: the grid
+            // growth linked some of them wrongly (strong perspective, clutter beside the board).
+            format!(
+                "the {} corners found span a {gw}x{gh} box with holes, not a {cols}x{rows} grid \
+                 (strong perspective or clutter beside the board?)",
+                grid.len()
+            )
         } else {
             format!(
                 "partial board: only {} of the {} inner corners of the {cols}x{rows} board were found \
