@@ -233,3 +233,27 @@ fn calibrate_sim_writes_the_calibration_file() {
     }
     assert!(file["verification"]["rms_px"].as_f64().unwrap() < 0.5);
 }
+
+/// `cell calib pnp`: exact on noise-free board corners with either method; a bad method named.
+#[test]
+fn pnp_command_exact_and_bad_method() {
+    let s = scene(Setup::EyeInHand, &BOARD, 1, 0.5, 8);
+    let k = default_intrinsics();
+    let px = &s.corners(&BOARD, &k, 0.0, 0)[0];
+    let obj: Vec<[f64; 3]> = BOARD.corners().iter().map(|p| [p.x, p.y, p.z]).collect();
+    let f = write(
+        "pnp.json",
+        &json!({ "object": obj, "pixels": px, "intrinsics": k }),
+    );
+    for m in ["sqpnp", "epnp"] {
+        let (code, out, err) = run(&["calib", "pnp", &f, "--method", m, "--json"]);
+        assert_eq!(code, 0, "{err}");
+        let doc: Value = serde_json::from_str(&out).unwrap();
+        let p: Pose = serde_json::from_value(doc["T_camera_target"].clone()).unwrap();
+        let (t, a) = calib::se3::pose_error(&p.0, &s.t_camera_target[0]);
+        assert!(t < 1e-9 && a < 1e-9, "{m}: {t:e} {a:e}");
+    }
+    let (code, _, err) = run(&["calib", "pnp", &f, "--method", "p3p"]);
+    assert_eq!(code, 1);
+    assert!(err.contains("--method") && err.contains("sqpnp"), "{err}");
+}

@@ -21,6 +21,65 @@ pub enum CalibCommand {
     Detect(DetectArgs),
     /// Intrinsic calibration (Zhang + refinement) from checkerboard images.
     Intrinsics(IntrinsicsArgs),
+    /// Camera pose from 2-D–3-D correspondences (EPnP, SQPnP or linear start, LM, RANSAC).
+    Pnp(PnpArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PnpArgs {
+    /// `{ "object": [[x, y, z], ...], "pixels": [[u, v], ...], "intrinsics": {...} }`.
+    pub input: PathBuf,
+    /// sqpnp | epnp | linear
+    #[arg(long, default_value = "sqpnp")]
+    pub method: String,
+    /// RANSAC over points with this inlier threshold (px); all points otherwise.
+    #[arg(long)]
+    pub ransac: Option<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PnpInput {
+    object: Vec<[f64; 3]>,
+    pixels: Vec<[f64; 2]>,
+    intrinsics: Intrinsics,
+}
+
+fn pnp(a: &PnpArgs, json_out: bool) -> anyhow::Result<()> {
+    use calib::pnp::{solve_pnp_ransac_with, solve_pnp_with, PnpMethod};
+    let path = a.input.display().to_string();
+    let method = PnpMethod::parse(&a.method).ok_or_else(|| {
+        anyhow::anyhow!("--method {:?}: expected sqpnp, epnp or linear", a.method)
+    })?;
+    let text = std::fs::read_to_string(&a.input).with_context(|| format!("{path}: cannot read"))?;
+    let input: PnpInput =
+        serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+    let obj: Vec<nalgebra::Vector3<f64>> = input
+        .object
+        .iter()
+        .map(|p| nalgebra::Vector3::new(p[0], p[1], p[2]))
+        .collect();
+    let k = &input.intrinsics;
+    let r = match a.ransac {
+        Some(th) => solve_pnp_ransac_with(k, &obj, &input.pixels, th, 500, 1, method),
+        None => solve_pnp_with(k, &obj, &input.pixels, method),
+    }
+    .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+    let doc = json!({
+        "T_camera_target": Pose(r.t_camera_target),
+        "rms_px": r.rms_px,
+        "inliers": r.inliers,
+        "method": a.method,
+    });
+    super::emit(json_out, &doc, || {
+        format!(
+            "T_camera_target: {}\nRMS reprojection {:.4} px over {} inliers",
+            serde_json::to_string(&Pose(r.t_camera_target)).unwrap_or_default(),
+            r.rms_px,
+            r.inliers.len()
+        )
+    });
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -403,5 +462,6 @@ pub fn run(cmd: &CalibCommand, json: bool) -> anyhow::Result<()> {
         CalibCommand::Handeye(a) => handeye(a, json),
         CalibCommand::Detect(a) => detect(a, json),
         CalibCommand::Intrinsics(a) => intrinsics(a, json),
+        CalibCommand::Pnp(a) => pnp(a, json),
     }
 }
