@@ -21,6 +21,65 @@ pub enum CalibCommand {
     Detect(DetectArgs),
     /// Intrinsic calibration (Zhang + refinement) from checkerboard images.
     Intrinsics(IntrinsicsArgs),
+    /// Camera pose from 2-D–3-D correspondences (EPnP, SQPnP or linear start, LM, RANSAC).
+    Pnp(PnpArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct PnpArgs {
+    /// `{ "object": [[x, y, z], ...], "pixels": [[u, v], ...], "intrinsics": {...} }`.
+    pub input: PathBuf,
+    /// sqpnp | epnp | linear
+    #[arg(long, default_value = "sqpnp")]
+    pub method: String,
+    /// RANSAC over points with this inlier threshold (px); all points otherwise.
+    #[arg(long)]
+    pub ransac: Option<f64>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct PnpInput {
+    object: Vec<[f64; 3]>,
+    pixels: Vec<[f64; 2]>,
+    intrinsics: Intrinsics,
+}
+
+fn pnp(a: &PnpArgs, json_out: bool) -> anyhow::Result<()> {
+    use calib::pnp::{solve_pnp_ransac_with, solve_pnp_with, PnpMethod};
+    let path = a.input.display().to_string();
+    let method = PnpMethod::parse(&a.method).ok_or_else(|| {
+        anyhow::anyhow!("--method {:?}: expected sqpnp, epnp or linear", a.method)
+    })?;
+    let text = std::fs::read_to_string(&a.input).with_context(|| format!("{path}: cannot read"))?;
+    let input: PnpInput =
+        serde_json::from_str(&text).map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+    let obj: Vec<nalgebra::Vector3<f64>> = input
+        .object
+        .iter()
+        .map(|p| nalgebra::Vector3::new(p[0], p[1], p[2]))
+        .collect();
+    let k = &input.intrinsics;
+    let r = match a.ransac {
+        Some(th) => solve_pnp_ransac_with(k, &obj, &input.pixels, th, 500, 1, method),
+        None => solve_pnp_with(k, &obj, &input.pixels, method),
+    }
+    .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
+    let doc = json!({
+        "T_camera_target": Pose(r.t_camera_target),
+        "rms_px": r.rms_px,
+        "inliers": r.inliers,
+        "method": a.method,
+    });
+    super::emit(json_out, &doc, || {
+        format!(
+            "T_camera_target: {}\nRMS reprojection {:.4} px over {} inliers",
+            serde_json::to_string(&Pose(r.t_camera_target)).unwrap_or_default(),
+            r.rms_px,
+            r.inliers.len()
+        )
+    });
+    Ok(())
 }
 
 #[derive(clap::Args, Debug)]
@@ -92,6 +151,41 @@ fn cert_json(c: Result<Certificate, calib::CalibError>) -> Value {
     }
 }
 
+/// Mixed-up conventions: when the pairs fit the declared setup badly (residual RMS above 2 mm or
+/// 0.5°) but the other setup ten times better, the input's `setup` (or its transforms' direction)
+/// is wrong; say so instead of returning a wrong calibration.
+fn check_setup(
+    setup: Setup,
+    pairs: &[PosePair],
+    method: Method,
+    opts: &HandEyeOptions,
+    rms_mm: f64,
+    rms_deg: f64,
+) -> anyhow::Result<()> {
+    if rms_mm <= 2.0 && rms_deg <= 0.5 {
+        return Ok(());
+    }
+    let other = match setup {
+        Setup::EyeInHand => Setup::EyeToHand,
+        Setup::EyeToHand => Setup::EyeInHand,
+    };
+    let Ok(alt) = solve_pairs(other, pairs, method, opts) else {
+        return Ok(());
+    };
+    let res = calib::handeye::pair_residuals(&alt, pairs);
+    let n = res.len().max(1) as f64;
+    let mm = (res.iter().map(|r| r.mm * r.mm).sum::<f64>() / n).sqrt();
+    let deg = (res.iter().map(|r| r.deg * r.deg).sum::<f64>() / n).sqrt();
+    if mm * 10.0 < rms_mm && deg * 10.0 < rms_deg.max(1e-9) {
+        anyhow::bail!(
+            "setup: the pairs do not fit {:?} ({rms_mm:.2} mm, {rms_deg:.3}° RMS residual) but fit {:?} ({mm:.3} mm, {deg:.4}°): check \"setup\" and that every pose is T_base_flange and T_camera_target",
+            serde_json::to_value(setup).unwrap_or_default(),
+            serde_json::to_value(other).unwrap_or_default()
+        );
+    }
+    Ok(())
+}
+
 fn handeye(a: &HandeyeArgs, json_out: bool) -> anyhow::Result<()> {
     let path = a.input.display().to_string();
     let text = std::fs::read_to_string(&a.input).with_context(|| format!("{path}: cannot read"))?;
@@ -138,6 +232,15 @@ fn handeye(a: &HandeyeArgs, json_out: bool) -> anyhow::Result<()> {
             let rms = |f: &dyn Fn(&calib::handeye::PairResidual) -> f64| {
                 (res.iter().map(|r| f(r).powi(2)).sum::<f64>() / res.len() as f64).sqrt()
             };
+            check_setup(
+                setup,
+                pairs,
+                method.unwrap_or(Method::Park),
+                &opts,
+                rms(&|r| r.mm),
+                rms(&|r| r.deg),
+            )
+            .map_err(|e| anyhow::anyhow!("{path}: {e}"))?;
             json!({
                 "setup": setup,
                 "method": a.method,
@@ -359,5 +462,6 @@ pub fn run(cmd: &CalibCommand, json: bool) -> anyhow::Result<()> {
         CalibCommand::Handeye(a) => handeye(a, json),
         CalibCommand::Detect(a) => detect(a, json),
         CalibCommand::Intrinsics(a) => intrinsics(a, json),
+        CalibCommand::Pnp(a) => pnp(a, json),
     }
 }
