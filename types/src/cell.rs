@@ -269,6 +269,11 @@ pub struct Sensor {
     /// Backend-specific settings, passed through to the driver.
     #[serde(default)]
     pub settings: Option<toml::Table>,
+    /// Collision box of the sensor housing: full side lengths (m), centred on the sensor
+    /// frame (`pose`). A flange-mounted sensor with one is checked against the cell when
+    /// programs are validated.
+    #[serde(default)]
+    pub collision_box: Option<[f64; 3]>,
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -573,6 +578,14 @@ impl CellDescription {
         for (i, s) in self.sensors.iter().enumerate() {
             if let Some(f) = &s.intrinsics_file {
                 must_exist(format!("sensors[{i}].intrinsics_file"), f)?;
+            }
+            if let Some(b) = s.collision_box {
+                if b.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                    return Err(doc.error(
+                        &format!("sensors[{i}].collision_box"),
+                        format!("side lengths must be finite and > 0, got {b:?}"),
+                    ));
+                }
             }
             if s.intrinsics.is_some() && s.intrinsics_file.is_some() {
                 return Err(doc.error(
@@ -936,5 +949,29 @@ part_placement = { part = "door", around = { translation = [0.6, 0, 0.1], rotati
             );
             assert!(err.contains("cell.toml"), "{err}");
         }
+    }
+
+    const SENSOR: &str = r#"
+[[sensors]]
+name = "zivid"
+kind = "structured_light"
+mount = "flange"
+pose = { translation = [0.0, -0.075, 0.03], rotation = [0, 0, 0, 1] }
+collision_box = [0.17, 0.06, 0.09]
+"#;
+
+    #[test]
+    fn sensor_collision_box_loads() {
+        let c = tmp_cell("sensorbox", &format!("{GOOD}{SENSOR}")).unwrap();
+        assert_eq!(c.sensors[0].collision_box, Some([0.17, 0.06, 0.09]));
+    }
+
+    #[test]
+    fn sensor_collision_box_must_be_positive() {
+        let bad = SENSOR.replace("[0.17, 0.06, 0.09]", "[0.17, -0.06, 0.09]");
+        let e = tmp_cell("sensorbox-bad", &format!("{GOOD}{bad}")).unwrap_err();
+        let text = e.to_string();
+        assert!(text.contains("sensors[0].collision_box"), "{text}");
+        assert!(e.location.is_some(), "{text}");
     }
 }

@@ -6,7 +6,9 @@
 use clap::{Parser, Subcommand};
 
 pub mod calib_cmd;
+pub mod check;
 pub mod pose_localize;
+pub mod program_import;
 pub mod program_time;
 pub mod robot_check;
 pub mod robot_fk;
@@ -42,6 +44,8 @@ pub enum Command {
     /// Offline programs and joint paths.
     #[command(subcommand)]
     Program(ProgramCommand),
+    /// Validate a program of the cell on the located part, without moving the robot.
+    Check(check::CheckArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -64,6 +68,8 @@ pub enum PoseCommand {
 pub enum ProgramCommand {
     /// Time-parameterize a joint path under velocity and acceleration limits.
     Time(program_time::TimeArgs),
+    /// Import a URScript program or a CSV pose list into the program format.
+    Import(program_import::ImportArgs),
 }
 
 pub fn init_logging(verbose: u8) {
@@ -90,6 +96,8 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Pose(PoseCommand::Localize(a)) => pose_localize::run(&a, json),
         Command::Program(ProgramCommand::Time(a)) => program_time::run(&a, json),
         Command::Sim(a) => sim_cmd::run(&a, json),
+        Command::Check(a) => check::run(&a, json),
+        Command::Program(ProgramCommand::Import(a)) => program_import::run(&a, json),
     }
 }
 

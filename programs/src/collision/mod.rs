@@ -639,6 +639,115 @@ impl CollisionModel {
     }
 }
 
+/// Per-pair lower bounds on the distance, for sweeping checks between configurations.
+///
+/// The checked pairs are numbered self pairs first, then environment pairs, as in
+/// [`CollisionModel::checked_pairs`].
+impl CollisionModel {
+    /// Number of checked pairs (self and environment).
+    pub fn pair_count(&self) -> usize {
+        self.self_pairs.len() + self.env_pairs.len()
+    }
+
+    /// The bodies `(robot body, other body)` of checked pair `k`, and whether it is an
+    /// environment pair.
+    pub fn pair_bodies(&self, k: usize) -> (usize, usize, bool) {
+        if k < self.self_pairs.len() {
+            let (a, b) = self.self_pairs[k];
+            (a, b, false)
+        } else {
+            let (a, b) = self.env_pairs[k - self.self_pairs.len()];
+            (a, b, true)
+        }
+    }
+
+    /// The bounding sphere of a body in its own frame (link or root): centre and radius.
+    pub fn body_sphere(&self, body: usize) -> (Point3<f64>, f64) {
+        (self.bodies[body].center, self.bodies[body].radius)
+    }
+
+    fn placed(&self, link_poses: &[Isometry3<f64>]) -> Placed {
+        let mut pl = Placed {
+            offsets: vec![],
+            poses: vec![],
+            centers: vec![],
+            body_centers: vec![],
+        };
+        self.place(link_poses, &mut pl);
+        pl
+    }
+
+    fn lower_bound(&self, pl: &Placed, k: usize, exact_below: f64) -> f64 {
+        let (a, b, _) = self.pair_bodies(k);
+        let g = self.gap(pl, a, b);
+        if g >= exact_below {
+            return g;
+        }
+        // pair_distance searches below its bound and returns the bound when nothing is
+        // closer; the sphere gap (≤ true distance) keeps the result a lower bound.
+        let bound = exact_below.max(g);
+        let d = self.pair_distance(pl, a, b, bound);
+        if d >= bound {
+            g.max(0.0).max(bound.min(d))
+        } else {
+            d
+        }
+    }
+
+    /// For every checked pair a lower bound on its distance at `link_poses`: the exact
+    /// distance (f32 shapes) where the pair's bounding spheres are closer than `exact_below`,
+    /// the bounding-sphere gap otherwise (negative gaps are clamped to 0 only when exact).
+    pub fn pair_lower_bounds(
+        &self,
+        link_poses: &[Isometry3<f64>],
+        exact_below: f64,
+        out: &mut Vec<f64>,
+    ) {
+        let pl = self.placed(link_poses);
+        out.clear();
+        out.extend((0..self.pair_count()).map(|k| self.lower_bound(&pl, k, exact_below)));
+    }
+
+    /// Deepest penetration (m, ≥ 0) of pair `k` at `link_poses`: parry contact depth over the
+    /// parts; 0 where the pair does not overlap or the shapes have no contact query.
+    pub fn pair_penetration(&self, link_poses: &[Isometry3<f64>], k: usize) -> f64 {
+        let pl = self.placed(link_poses);
+        let (a, b, _) = self.pair_bodies(k);
+        let (ba, bb) = (&self.bodies[a], &self.bodies[b]);
+        let mut depth = 0.0f64;
+        for (i, pa) in ba.parts.iter().enumerate() {
+            let ia = pl.offsets[a] + i;
+            for (j, pb) in bb.parts.iter().enumerate() {
+                let ib = pl.offsets[b] + j;
+                if (pl.centers[ia] - pl.centers[ib]).norm() - pa.radius - pb.radius > 0.0 {
+                    continue;
+                }
+                if let Ok(Some(c)) = parry3d::query::contact(
+                    &pl.poses[ia],
+                    &*pa.shape,
+                    &pl.poses[ib],
+                    &*pb.shape,
+                    0.0,
+                ) {
+                    depth = depth.max(-(c.dist as f64));
+                }
+            }
+        }
+        depth
+    }
+
+    /// [`CollisionModel::pair_lower_bounds`] for one pair.
+    pub fn pair_lower_bound(
+        &self,
+        link_poses: &[Isometry3<f64>],
+        k: usize,
+        exact_below: f64,
+    ) -> f64 {
+        let pl = self.placed(link_poses);
+        self.lower_bound(&pl, k, exact_below)
+    }
+}
+
 /// Parent/child link pairs across a joint, where a link without collision geometry is skipped
 /// over (so `wrist_3_link` and a tool link hanging off `tool0` count as adjacent).
 pub fn adjacent_geometric_links(robot: &Robot) -> Vec<(LinkId, LinkId)> {

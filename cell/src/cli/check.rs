@@ -1,0 +1,194 @@
+//! `cell check CELL.toml --program NAME --part-pose POSE.json [--json]`: validate a program of
+//! the cell, moved onto the located part, without moving the robot.
+//!
+//! The program is found by name in the cell's `[[programs]]`; its frame's part is placed at
+//! `T_base_part` from POSE.json (DESIGN §3 pose form), its tool (the program's `tool`/`tcp`, else
+//! the `[[programs]] tool`) mounted on the flange. Planned (1 mm / 0.5° Cartesian samples, one
+//! arm configuration per segment), timed (joint velocity limits of the URDF, `--amax`, the TCP
+//! speed of process moves) and checked at every sample and between samples against the
+//! obstacles, the part (`--part-margin`) and the robot itself. Prints the report (text, or JSON
+//! with `--json`), writes the clearance plot with `--svg`, exits 1 when the program fails.
+
+use anyhow::{bail, Context};
+use cell_types::cell::CellDescription;
+use cell_types::Pose;
+use programs::plan::PlanOptions;
+use programs::program::{Frame, Program};
+use programs::timing::{JointLimits, TimingOptions};
+use programs::validate::{
+    cell_scene, check_program, plot, CellSceneOptions, CheckOptions, ValidateOptions,
+};
+use std::path::PathBuf;
+
+#[derive(clap::Args, Debug)]
+pub struct CheckArgs {
+    /// The cell description (cell.toml).
+    pub cell: PathBuf,
+    /// Name of the program in the cell's [[programs]].
+    #[arg(long)]
+    pub program: String,
+    /// T_base_part of the program's part (JSON pose); needed for programs in a part frame.
+    #[arg(long)]
+    pub part_pose: Option<PathBuf>,
+    /// Safety margin (m) against obstacles and between the robot's own links.
+    #[arg(long, default_value_t = 0.0)]
+    pub margin: f64,
+    /// Safety margin (m) against the located part.
+    #[arg(long, default_value_t = 0.01)]
+    pub part_margin: f64,
+    /// Joint acceleration limit (rad/s²) for every joint when timing the path.
+    #[arg(long, default_value_t = 2.5)]
+    pub amax: f64,
+    /// Write the clearance profile as an SVG plot here.
+    #[arg(long)]
+    pub svg: Option<PathBuf>,
+    /// Check the samples only (no sweep between them).
+    #[arg(long)]
+    pub no_continuous: bool,
+    /// Random configurations for the never/always-colliding self pairs (0: adjacency only).
+    #[arg(long, default_value_t = 5_000)]
+    pub acm_samples: usize,
+    /// Seed of the ACM sampling.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+fn finite_nonneg(name: &str, v: f64) -> anyhow::Result<()> {
+    if !(v.is_finite() && v >= 0.0) {
+        bail!("{name} {v}: must be a finite distance >= 0 (m)");
+    }
+    Ok(())
+}
+
+pub fn run(args: &CheckArgs, json: bool) -> anyhow::Result<()> {
+    finite_nonneg("--margin", args.margin)?;
+    finite_nonneg("--part-margin", args.part_margin)?;
+    if !(args.amax.is_finite() && args.amax > 0.0) {
+        bail!("--amax {}: must be finite and > 0 (rad/s²)", args.amax);
+    }
+    let cell = CellDescription::load(&args.cell).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let cell_file = cell.path.display().to_string();
+    let pref = cell.program(&args.program).ok_or_else(|| {
+        let known: Vec<&str> = cell.programs.iter().map(|p| p.name.as_str()).collect();
+        anyhow::anyhow!(
+            "--program {}: no such program in {cell_file} (programs: {})",
+            args.program,
+            if known.is_empty() {
+                "none".into()
+            } else {
+                known.join(", ")
+            }
+        )
+    })?;
+    let program = Program::load(&pref.file).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let pfile = pref.file.display().to_string();
+    // The tool: the program's own, else the cell's reference.
+    let tool = match (&program.tool, &pref.tool) {
+        (Some(a), Some(b)) if a != b => {
+            bail!("{pfile}: tool: the program names tool `{a}` but {cell_file} runs it with `{b}`")
+        }
+        (Some(a), _) => Some(a.clone()),
+        (None, b) => b.clone(),
+    };
+    if let Some(t) = &tool {
+        if cell.tool(t).is_none() {
+            let known: Vec<&str> = cell.tools.iter().map(|t| t.name.as_str()).collect();
+            bail!(
+                "{pfile}: tool: unknown tool `{t}` (tools of {cell_file}: {})",
+                if known.is_empty() {
+                    "none".into()
+                } else {
+                    known.join(", ")
+                }
+            );
+        }
+    }
+    // The part of the program's frame and its pose.
+    let part = match &program.frame {
+        Frame::Base => None,
+        Frame::Part(name) => {
+            if cell.part(name).is_none() {
+                let known: Vec<&str> = cell.parts.iter().map(|p| p.name.as_str()).collect();
+                bail!(
+                    "{pfile}: frame: unknown part `{name}` (parts of {cell_file}: {})",
+                    known.join(", ")
+                );
+            }
+            if let Some(p) = &pref.part {
+                if p != name {
+                    bail!("{pfile}: frame: the program is taught on part `{name}` but {cell_file} runs it on `{p}`");
+                }
+            }
+            let Some(path) = &args.part_pose else {
+                bail!("{pfile}: frame `part:{name}`: give the located part's pose with --part-pose POSE.json");
+            };
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("{}: cannot read", path.display()))?;
+            let pose: Pose = serde_json::from_str(&text).map_err(|e| {
+                anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column())
+            })?;
+            Some((name.clone(), *pose.iso()))
+        }
+    };
+    let (scene, arm, tool_tcp) = cell_scene(
+        &cell,
+        &CellSceneOptions {
+            tool: tool.clone(),
+            part: part.clone(),
+            acm_samples: args.acm_samples,
+            seed: args.seed,
+        },
+    )
+    .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let t_flange_tcp = program.tcp.as_ref().map_or(tool_tcp, |p| *p.iso());
+    let robot = scene.model.robot();
+    let vmax: Vec<f64> = arm
+        .chain
+        .joints
+        .iter()
+        .map(|&j| {
+            robot.joints[j]
+                .limits
+                .map(|l| l.velocity)
+                .filter(|v| v.is_finite() && *v > 0.0)
+                .unwrap_or(std::f64::consts::PI)
+        })
+        .collect();
+    let options = CheckOptions {
+        plan: PlanOptions::default(),
+        validate: ValidateOptions {
+            margin: args.margin,
+            part_margin: args.part_margin,
+            continuous: !args.no_continuous,
+            ..Default::default()
+        },
+        timing: Some((
+            JointLimits {
+                amax: vec![args.amax; vmax.len()],
+                vmax,
+            },
+            TimingOptions::default(),
+        )),
+    };
+    let part_ref = part.as_ref().map(|(n, t)| (n.as_str(), t));
+    let report = check_program(&program, &scene, &arm, &t_flange_tcp, part_ref, &options)
+        .map_err(|e| anyhow::anyhow!("{pfile}: {e}"))?;
+    if let Some(svg) = &args.svg {
+        std::fs::write(svg, plot::clearance_svg(&report, args.margin))
+            .with_context(|| format!("{}: cannot write", svg.display()))?;
+    }
+    let doc = serde_json::to_value(&report).context("report to JSON")?;
+    crate::cli::emit(json, &doc, || report.text());
+    if !report.pass {
+        let why = report
+            .first_violation
+            .as_ref()
+            .map_or(String::new(), |v| format!(": {}", v.message));
+        bail!(
+            "program `{}` failed validation ({} violations){why}; nothing may be executed",
+            program.name,
+            report.violations.len()
+        );
+    }
+    Ok(())
+}
