@@ -299,6 +299,15 @@ impl ArmKinematics {
     }
 }
 
+/// Number of samples for a motion that needs `ratio` steps: `ceil(ratio)` within 1e-9.
+fn steps_for(ratio: f64) -> usize {
+    if ratio <= 1e-9 {
+        0
+    } else {
+        (ratio - 1e-9).ceil().max(1.0) as usize
+    }
+}
+
 fn check_joints(arm: &ArmKinematics, what: String, q: &[f64]) -> Result<(), PlanError> {
     if q.len() != arm.dof() {
         return Err(PlanError::JointCount {
@@ -449,7 +458,8 @@ fn joint_move(
         .zip(&prev)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
-    let n = ((dmax / options.joint_step).ceil() as usize).max(1);
+    // Whole steps, with a little slack so 0.1 / 0.01 is 10 and not 11; none for no motion.
+    let n = steps_for(dmax / options.joint_step);
     for k in 1..=n {
         let f = k as f64 / n as f64;
         let q: Vec<f64> = prev
@@ -548,10 +558,7 @@ fn cartesian_move(
     let t_tcp_flange = t_flange_tcp.inverse();
     let dist = (b.translation.vector - a.translation.vector).norm();
     let ang = a.rotation.angle_to(&b.rotation);
-    let n = ((dist / options.linear_step)
-        .max(ang / options.angular_step)
-        .ceil() as usize)
-        .max(1);
+    let n = steps_for((dist / options.linear_step).max(ang / options.angular_step));
     // The configuration of the segment: that of its start, unless the start is exactly
     // singular (an indicator at zero has no sign); then that of the nearest first solution.
     let mut branch = arm.branch(&prev);
@@ -569,7 +576,7 @@ fn cartesian_move(
             .unwrap_or(b.rotation);
         Isometry3::from_parts(Translation3::from(t), r)
     };
-    if branch.is_none() && arm.ur.is_some() {
+    if branch.is_none() && arm.ur.is_some() && n > 0 {
         if let Solve::Ok(q) = arm.solve_on_branch(&(pose_at(1) * t_tcp_flange), None, &prev) {
             branch = arm.branch(&q);
         }
