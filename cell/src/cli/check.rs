@@ -82,15 +82,8 @@ pub fn run(args: &CheckArgs, json: bool) -> anyhow::Result<()> {
     })?;
     let program = Program::load(&pref.file).map_err(|e| anyhow::anyhow!("{e}"))?;
     let pfile = pref.file.display().to_string();
-    // The tool: the program's own, else the cell's reference.
-    let tool = match (&program.tool, &pref.tool) {
-        (Some(a), Some(b)) if a != b => {
-            bail!("{pfile}: tool: the program names tool `{a}` but {cell_file} runs it with `{b}`")
-        }
-        (Some(a), _) => Some(a.clone()),
-        (None, b) => b.clone(),
-    };
-    if let Some(t) = &tool {
+    // The tool: the program's own, else the cell's reference; it must be a tool of the cell.
+    for t in program.tool.iter().chain(&pref.tool) {
         if cell.tool(t).is_none() {
             let known: Vec<&str> = cell.tools.iter().map(|t| t.name.as_str()).collect();
             bail!(
@@ -103,6 +96,13 @@ pub fn run(args: &CheckArgs, json: bool) -> anyhow::Result<()> {
             );
         }
     }
+    let tool = match (&program.tool, &pref.tool) {
+        (Some(a), Some(b)) if a != b => {
+            bail!("{pfile}: tool: the program names tool `{a}` but {cell_file} runs it with `{b}`")
+        }
+        (Some(a), _) => Some(a.clone()),
+        (None, b) => b.clone(),
+    };
     // The part of the program's frame and its pose.
     let part = match &program.frame {
         Frame::Base => None,
@@ -124,8 +124,9 @@ pub fn run(args: &CheckArgs, json: bool) -> anyhow::Result<()> {
             };
             let text = std::fs::read_to_string(path)
                 .with_context(|| format!("{}: cannot read", path.display()))?;
-            let pose: Pose = serde_json::from_str(&text).map_err(|e| {
-                anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column())
+            let pose: Pose = serde_json::from_str(&text).map_err(|e| match e.line() {
+                0 => anyhow::anyhow!("{}: {e}", path.display()),
+                l => anyhow::anyhow!("{}:{l}:{}: {e}", path.display(), e.column()),
             })?;
             Some((name.clone(), *pose.iso()))
         }
