@@ -121,9 +121,12 @@ fn an_unreachable_part_pose_fails_with_exit_1() {
     );
 }
 
+/// An edit of the program text.
+type Edit = Box<dyn Fn(String) -> String>;
+
 #[test]
 fn bad_programs_are_refused_naming_file_field_and_problem() {
-    let cases: [(&str, Box<dyn Fn(String) -> String>, &str); 4] = [
+    let cases: [(&str, Edit, &str); 4] = [
         (
             "tool",
             Box::new(|p: String| p.replace("tool = \"spray_gun\"", "tool = \"nozzle\"")),

@@ -1,5 +1,8 @@
 //! The program file format (TOML/JSON), URScript and CSV import.
 
+// Joint values such as 1.5708 are the literal values of UR programs, not approximations of π/2.
+#![allow(clippy::approx_constant)]
+
 use programs::program::import_csv::{import_csv, CsvImport};
 use programs::program::import_urscript::import_urscript;
 use programs::program::{Frame, MoveKind, Program, Step, Target};

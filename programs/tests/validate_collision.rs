@@ -1,5 +1,8 @@
 //! Collision validation at the samples and continuously between them.
 
+// Joint values such as 1.5708 are the literal values of UR programs, not approximations of π/2.
+#![allow(clippy::approx_constant)]
+
 use cell_types::Pose;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use programs::collision::{AcmSampling, Attachment, CollisionModel, Obstacle};

@@ -1,6 +1,9 @@
 //! Transformation onto the part and the tool, interpolation, branch-keeping IK, reach, joint
 //! limits and singularities.
 
+// Joint values such as 1.5708 are the literal values of UR programs, not approximations of π/2.
+#![allow(clippy::approx_constant)]
+
 use cell_types::Pose;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use programs::plan::{plan, ArmKinematics, PlanOptions};

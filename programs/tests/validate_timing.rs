@@ -1,5 +1,8 @@
 //! Time parameterization of a planned program with the TCP speed of process moves.
 
+// Joint values such as 1.5708 are the literal values of UR programs, not approximations of π/2.
+#![allow(clippy::approx_constant)]
+
 use cell_types::Pose;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use programs::plan::{plan, tcp_velocity, time_plan, ArmKinematics, PlanOptions};

@@ -683,15 +683,42 @@ impl CollisionModel {
         if g >= exact_below {
             return g;
         }
-        // pair_distance searches below its bound and returns the bound when nothing is
-        // closer; the sphere gap (≤ true distance) keeps the result a lower bound.
+        // Only distances below `exact_below` are needed exactly: parry's contact query with
+        // that prediction distance prunes its BVH beyond it (cheap against large meshes whose
+        // bounding spheres overlap everything); a pair with nothing closer gets the bound.
         let bound = exact_below.max(g);
-        let d = self.pair_distance(pl, a, b, bound);
-        if d >= bound {
-            g.max(0.0).max(bound.min(d))
-        } else {
-            d
+        let (ba, bb) = (&self.bodies[a], &self.bodies[b]);
+        let mut best = bound;
+        for (i, pa) in ba.parts.iter().enumerate() {
+            let ia = pl.offsets[a] + i;
+            for (j, pb) in bb.parts.iter().enumerate() {
+                let ib = pl.offsets[b] + j;
+                if (pl.centers[ia] - pl.centers[ib]).norm() - pa.radius - pb.radius >= best {
+                    continue;
+                }
+                let d = match parry3d::query::contact(
+                    &pl.poses[ia],
+                    &*pa.shape,
+                    &pl.poses[ib],
+                    &*pb.shape,
+                    best as f32,
+                ) {
+                    Ok(Some(c)) => (c.dist as f64).max(0.0),
+                    Ok(None) => best,
+                    Err(_) => match parry3d::query::distance(
+                        &pl.poses[ia],
+                        &*pa.shape,
+                        &pl.poses[ib],
+                        &*pb.shape,
+                    ) {
+                        Ok(d) => d.distance as f64,
+                        Err(_) => 0.0, // unsupported pair: conservative
+                    },
+                };
+                best = best.min(d);
+            }
         }
+        best
     }
 
     /// For every checked pair a lower bound on its distance at `link_poses`: the exact

@@ -42,7 +42,7 @@ impl Default for ValidateOptions {
         ValidateOptions {
             margin: 0.0,
             part_margin: 0.01,
-            clearance_cap: 0.1,
+            clearance_cap: 0.05,
             continuous: true,
             sweep_tolerance: 1e-5,
         }
