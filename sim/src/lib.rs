@@ -2,4 +2,5 @@
 pub mod controller;
 pub mod parts;
 pub mod sensors;
+pub mod structured_light;
 pub mod world;

@@ -6,6 +6,8 @@
 //! (`width × height`, row-major, NaN for pixels without a measurement) and pixel-aligned with
 //! the image and the intrinsics.
 
+pub mod structured_light;
+
 use cell_types::{Intrinsics, PointCloud};
 use serde::{Deserialize, Serialize};
 use std::future::Future;

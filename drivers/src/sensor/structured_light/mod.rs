@@ -1,0 +1,15 @@
+//! Structured light: the projected pattern sequence (Gray code plus phase shift), its decoding
+//! into projector columns with shadow and low-contrast masks, and camera–projector
+//! triangulation into an ordered cloud.
+//!
+//! The flow is `PatternSequence` → the projector shows each frame while the camera captures it
+//! → [`decode`] → [`Triangulator::cloud`]. The simulated cell renders the frames a real camera
+//! would see (`sim::structured_light`), so the chain is exercised end to end without hardware.
+
+pub mod decode;
+pub mod patterns;
+pub mod triangulate;
+
+pub use decode::{decode, DecodeError, DecodeOptions, Decoded, PixelStatus, Sample};
+pub use patterns::{Pattern, PatternError, PatternSequence};
+pub use triangulate::{ProjectorModel, TriangulateError, Triangulator};

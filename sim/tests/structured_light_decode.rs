@@ -1,0 +1,140 @@
+//! The structured-light chain in the simulated cell: the pattern sequence rendered by
+//! `sim::structured_light`, decoded and triangulated by `drivers::sensor::structured_light`,
+//! against the ray-cast ground truth. Issue bar: at 0.7 m, depth RMS ≤ 0.1 mm on valid pixels,
+//! shadows masked, ≥ 98 % of lit pixels valid.
+
+use cell_types::Intrinsics;
+use drivers::sensor::structured_light::{
+    decode, DecodeOptions, PatternSequence, PixelStatus, ProjectorModel, Triangulator,
+};
+use nalgebra::{Isometry3, Translation3, UnitQuaternion};
+use programs::mesh::TriMesh;
+use sim::sensors::{Instance, Material, MeshBvh, Scene};
+use sim::structured_light::{render_patterns, Lighting, PatternCamera};
+use std::sync::Arc;
+
+fn cuboid(lo: [f64; 3], hi: [f64; 3], label: u16, albedo: f32) -> Instance {
+    Instance {
+        mesh: Arc::new(MeshBvh::new(&TriMesh::cuboid(lo, hi))),
+        pose: Isometry3::identity(),
+        label,
+        material: Material {
+            albedo,
+            specular: false,
+        },
+        checker: None,
+    }
+}
+
+/// A plate 0.7 m in front of the camera with an 80 mm block on it (the block throws a projector
+/// shadow on the plate), and a Zivid-like camera–projector pair, 150 mm baseline, converging at
+/// 0.7 m.
+fn setup(width: u32, height: u32) -> (Scene, PatternCamera) {
+    let scene = Scene::new(
+        vec![
+            cuboid([-0.5, -0.4, 0.70], [0.5, 0.4, 0.72], 1, 0.6),
+            cuboid([-0.05, -0.05, 0.62], [0.05, 0.05, 0.70], 2, 0.4),
+        ],
+        vec!["none".into(), "plate".into(), "block".into()],
+    );
+    let f = width as f64 * 0.9;
+    let intrinsics = Intrinsics {
+        width: Some(width),
+        height: Some(height),
+        distortion: [-0.05, 0.01, 0.0005, -0.0003, 0.0],
+        ..Intrinsics::pinhole(
+            f,
+            f,
+            (width as f64 - 1.0) / 2.0,
+            (height as f64 - 1.0) / 2.0,
+        )
+    };
+    let sequence = PatternSequence::new(1280, 800, 16, 8).unwrap();
+    let projector = ProjectorModel {
+        projector: Intrinsics::pinhole(1100.0, 1100.0, 639.5, 399.5),
+        t_camera_projector: Isometry3::from_parts(
+            Translation3::new(0.15, 0.0, 0.0),
+            UnitQuaternion::from_euler_angles(0.0, -(0.15f64 / 0.7).atan(), 0.0),
+        ),
+    };
+    let cam = PatternCamera {
+        intrinsics,
+        width,
+        height,
+        pose: Isometry3::identity(),
+        projector,
+        sequence,
+        lighting: Lighting::default(),
+        max_range: 2.0,
+    };
+    (scene, cam)
+}
+
+#[test]
+fn decoded_depth_matches_ground_truth_at_0_7_m() {
+    let (w, h) = (800, 640);
+    let (scene, cam) = setup(w, h);
+    let cap = render_patterns(&scene, &cam, 7);
+    let views: Vec<&[u16]> = cap.images.iter().map(|v| v.as_slice()).collect();
+    let decoded = decode(
+        &cam.sequence,
+        w,
+        h,
+        &views,
+        &DecodeOptions::for_bit_depth(12),
+    )
+    .unwrap();
+    let tri = Triangulator::new(&cam.intrinsics, w, h, cam.projector.clone()).unwrap();
+    let cloud = tri.cloud(&decoded, "camera").unwrap();
+
+    let (mut lit, mut lit_valid, mut shadow, mut sq, mut n, mut worst) = (0, 0, 0, 0.0, 0, 0f64);
+    for i in 0..(w * h) as usize {
+        let valid = decoded.status[i] == PixelStatus::Valid as u8 && cloud.points[i][2].is_finite();
+        if cap.true_depth[i].is_nan() {
+            assert!(!valid, "pixel {i} sees nothing but decoded valid");
+            continue;
+        }
+        if cap.lit[i] {
+            lit += 1;
+            lit_valid += valid as usize;
+        } else {
+            shadow += 1;
+            assert!(
+                !valid,
+                "pixel {i} is in the projector's shadow but decoded valid"
+            );
+        }
+        if valid {
+            let e = (cloud.points[i][2] - cap.true_depth[i]) as f64;
+            sq += e * e;
+            n += 1;
+            worst = worst.max(e.abs());
+        }
+    }
+    let rms = (sq / n as f64).sqrt();
+    let frac = lit_valid as f64 / lit as f64;
+    println!(
+        "lit {lit}, valid {lit_valid} ({:.2} %), shadow {shadow}, depth rms {:.4} mm, max {:.3} mm",
+        100.0 * frac,
+        rms * 1e3,
+        worst * 1e3
+    );
+    assert!(shadow > 1000, "the block must throw a shadow ({shadow} px)");
+    assert!(
+        frac >= 0.98,
+        "only {:.2} % of lit pixels valid",
+        100.0 * frac
+    );
+    assert!(rms <= 1e-4, "depth rms {:.4} mm > 0.1 mm", rms * 1e3);
+}
+
+#[test]
+fn same_seed_same_images_other_seed_other_noise() {
+    let (scene, cam) = setup(96, 80);
+    let a = render_patterns(&scene, &cam, 3);
+    let b = render_patterns(&scene, &cam, 3);
+    let c = render_patterns(&scene, &cam, 4);
+    assert_eq!(a.images, b.images);
+    assert_ne!(a.images, c.images);
+    assert_eq!(a.images.len(), cam.sequence.len());
+}
