@@ -14,11 +14,16 @@
 
 use crate::sensors::{checker_albedo, pixel_rays, Scene};
 use cell_types::Intrinsics;
-use drivers::sensor::structured_light::{PatternSequence, ProjectorModel};
+use drivers::sensor::structured_light::{
+    Acquisition, PatternSequence, PatternSource, ProjectorModel,
+};
+use drivers::sensor::{BoxFuture, SensorError, SensorInfo, SensorSettings};
 use nalgebra::{Isometry3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
+use std::sync::Arc;
+use std::time::SystemTime;
 
 /// Light and camera response, in digital numbers (DN) of a 12-bit camera.
 #[derive(Clone, Debug, PartialEq)]
@@ -249,4 +254,77 @@ fn gauss(rng: &mut ChaCha8Rng) -> f64 {
     let u1: f64 = rng.random::<f64>().max(1e-300);
     let u2: f64 = rng.random();
     (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+}
+
+/// Where the scene and the camera are at the instant of a capture (the simulated cell moves the
+/// robot, and with it an eye-in-hand sensor): the scene and `T_scene_camera`.
+pub type SceneProvider = Box<dyn FnMut() -> (Arc<Scene>, Isometry3<f64>) + Send>;
+
+/// The simulated projector + camera behind `drivers`' [`StructuredLightSensor`]
+/// (`drivers::sensor::structured_light::StructuredLightSensor`): every capture renders the
+/// sequence in the provider's current scene, with fresh noise.
+pub struct SimPatternSource {
+    /// Camera, projector and lighting; `pose` is replaced by the provider's at each capture.
+    pub camera: PatternCamera,
+    pub info: SensorInfo,
+    provider: SceneProvider,
+    seed: u64,
+    captures: u64,
+}
+
+impl SimPatternSource {
+    pub fn new(
+        camera: PatternCamera,
+        info: SensorInfo,
+        provider: SceneProvider,
+        seed: u64,
+    ) -> Self {
+        SimPatternSource {
+            camera,
+            info,
+            provider,
+            seed,
+            captures: 0,
+        }
+    }
+}
+
+impl PatternSource for SimPatternSource {
+    fn info(&self) -> SensorInfo {
+        self.info.clone()
+    }
+
+    fn acquire<'a>(
+        &'a mut self,
+        sequence: &'a PatternSequence,
+        _settings: &'a SensorSettings,
+    ) -> BoxFuture<'a, Result<Acquisition, SensorError>> {
+        Box::pin(async move {
+            if *sequence != self.camera.sequence {
+                return Err(SensorError::Settings {
+                    field: "sequence",
+                    message: "the simulated projector is set up for another pattern sequence"
+                        .into(),
+                });
+            }
+            let (scene, pose) = (self.provider)();
+            let mut cam = self.camera.clone();
+            cam.pose = pose;
+            let seed = self
+                .seed
+                .wrapping_add(self.captures.wrapping_mul(0x9E37_79B9));
+            self.captures += 1;
+            let timestamp = SystemTime::now();
+            let cap = tokio::task::spawn_blocking(move || render_patterns(&scene, &cam, seed))
+                .await
+                .map_err(|e| SensorError::Capture(format!("render task failed: {e}")))?;
+            Ok(Acquisition {
+                width: cap.width,
+                height: cap.height,
+                bits: 12,
+                images: cap.images,
+                timestamp,
+            })
+        })
+    }
 }

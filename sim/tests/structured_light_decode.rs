@@ -138,3 +138,85 @@ fn same_seed_same_images_other_seed_other_noise() {
     assert_ne!(a.images, c.images);
     assert_eq!(a.images.len(), cam.sequence.len());
 }
+
+/// The whole chain through the `Sensor` trait: simulated projector + camera → decode →
+/// triangulate → frame, and a source that never answers → timeout.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn structured_light_sensor_over_the_simulated_source() {
+    use drivers::sensor::structured_light::{Acquisition, PatternSource, StructuredLightSensor};
+    use drivers::sensor::{BoxFuture, Sensor, SensorError, SensorInfo, SensorSettings};
+    use sim::structured_light::SimPatternSource;
+    use std::time::Duration;
+
+    let (w, h) = (320, 256);
+    let (scene, cam) = setup(w, h);
+    let scene = Arc::new(scene);
+    let info = SensorInfo {
+        name: "sl".into(),
+        model: "sim structured light".into(),
+        serial: "SIM-0001".into(),
+        firmware: None,
+    };
+    let truth = render_patterns(&scene, &cam, 1).true_depth;
+    let provider = {
+        let scene = scene.clone();
+        Box::new(move || (scene.clone(), Isometry3::identity()))
+    };
+    let source = SimPatternSource::new(cam.clone(), info.clone(), provider, 11);
+    let mut sensor = StructuredLightSensor::new(
+        source,
+        cam.sequence.clone(),
+        cam.intrinsics.clone(),
+        cam.projector.clone(),
+        "camera",
+    )
+    .unwrap();
+    let frame = sensor.capture(Duration::from_secs(60)).await.unwrap();
+    frame.check().unwrap();
+    assert_eq!(sensor.info().serial, "SIM-0001");
+    let (mut n, mut sq) = (0, 0.0);
+    for (p, z) in frame.cloud.points.iter().zip(&truth) {
+        if p[2].is_finite() {
+            sq += ((p[2] - z) as f64).powi(2);
+            n += 1;
+        }
+    }
+    assert!(n > (w * h) as usize / 2, "{n} valid points");
+    let rms = (sq / n as f64).sqrt();
+    assert!(rms < 2e-4, "rms {rms}");
+    // the intensity image is the lit frame: the plate is brighter than nothing
+    assert!(frame.image.data.iter().map(|&v| v as u64).sum::<u64>() > 50 * (w * h) as u64);
+
+    struct Silent(SensorInfo);
+    impl PatternSource for Silent {
+        fn info(&self) -> SensorInfo {
+            self.0.clone()
+        }
+        fn acquire<'a>(
+            &'a mut self,
+            _s: &'a drivers::sensor::structured_light::PatternSequence,
+            _t: &'a SensorSettings,
+        ) -> BoxFuture<'a, Result<Acquisition, SensorError>> {
+            Box::pin(std::future::pending())
+        }
+    }
+    let mut silent = StructuredLightSensor::new(
+        Silent(info),
+        cam.sequence.clone(),
+        cam.intrinsics.clone(),
+        cam.projector.clone(),
+        "camera",
+    )
+    .unwrap();
+    let t0 = std::time::Instant::now();
+    let e = silent
+        .capture(Duration::from_millis(200))
+        .await
+        .unwrap_err();
+    assert_eq!(e, SensorError::Timeout(Duration::from_millis(200)));
+    assert!(t0.elapsed() < Duration::from_secs(5));
+    assert!(matches!(
+        silent.health(),
+        drivers::sensor::Health::Degraded(_)
+    ));
+}

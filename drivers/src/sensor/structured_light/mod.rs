@@ -8,8 +8,10 @@
 
 pub mod decode;
 pub mod patterns;
+pub mod sensor;
 pub mod triangulate;
 
 pub use decode::{decode, DecodeError, DecodeOptions, Decoded, PixelStatus, Sample};
 pub use patterns::{Pattern, PatternError, PatternSequence};
+pub use sensor::{Acquisition, PatternSource, StructuredLightSensor};
 pub use triangulate::{ProjectorModel, TriangulateError, Triangulator};
