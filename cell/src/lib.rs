@@ -2,4 +2,5 @@
 //! startup service and the command-line interface.
 
 pub mod cli;
+pub mod jobs;
 pub mod pose;
