@@ -4,3 +4,4 @@
 pub mod cli;
 pub mod jobs;
 pub mod pose;
+pub mod serve;
