@@ -3,4 +3,6 @@
 
 pub mod calibrate;
 pub mod cli;
+pub mod jobs;
 pub mod pose;
+pub mod serve;

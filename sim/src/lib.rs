@@ -4,4 +4,5 @@ pub mod controller;
 pub mod parts;
 pub mod peripherals;
 pub mod sensors;
+pub mod structured_light;
 pub mod world;

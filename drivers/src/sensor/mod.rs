@@ -9,6 +9,7 @@
 pub mod projector;
 pub mod record;
 pub mod replay;
+pub mod structured_light;
 
 use cell_types::{Intrinsics, PointCloud};
 use serde::{Deserialize, Serialize};
