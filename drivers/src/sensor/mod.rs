@@ -7,6 +7,8 @@
 //! the image and the intrinsics.
 
 pub mod projector;
+#[cfg(feature = "realsense")]
+pub mod realsense;
 pub mod record;
 pub mod replay;
 

@@ -1,0 +1,147 @@
+//! Plays back a `.bag` that librealsense itself wrote (bench/realsense_bag.py, pyrealsense2
+//! software_device + recorder) through the RealSense backend and checks it against the scene the
+//! script drew: plane at 0.7 m, box top at 0.6 m over columns 16..48, rows 12..36, a hole at
+//! (0, 0), 64×48 pixels, fx 60, fy 61, ppx 31.5, ppy 23.5, 5 frames.
+#![cfg(feature = "realsense")]
+
+use drivers::sensor::realsense::{RealSenseOptions, RealSenseSensor, RealSenseSource};
+use drivers::sensor::{Sensor, SensorError};
+use std::path::PathBuf;
+use std::time::Duration;
+
+const W: usize = 64;
+const H: usize = 48;
+const FX: f64 = 60.0;
+const FY: f64 = 61.0;
+const PPX: f64 = 31.5;
+const PPY: f64 = 23.5;
+
+fn bag() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/realsense/synthetic_scene.bag")
+}
+
+fn open() -> RealSenseSensor {
+    RealSenseSensor::open(
+        "rs",
+        RealSenseSource::Bag {
+            path: bag(),
+            looping: false,
+        },
+        RealSenseOptions::default(),
+    )
+    .expect("open bag")
+}
+
+fn in_box(c: usize, r: usize) -> bool {
+    (16..48).contains(&c) && (12..36).contains(&r)
+}
+
+#[tokio::test]
+async fn playback_matches_the_recorded_scene() {
+    let mut sensor = open();
+    assert_eq!(sensor.info().serial, "RS-SYNTH-0001");
+    let k = sensor.intrinsics();
+    assert_eq!((k.width, k.height), (Some(W as u32), Some(H as u32)));
+    for (got, want) in [(k.fx, FX), (k.fy, FY), (k.cx, PPX), (k.cy, PPY)] {
+        assert!((got - want).abs() < 1e-4, "intrinsic {got} vs {want}");
+    }
+
+    let frame = sensor.capture(Duration::from_secs(5)).await.expect("frame");
+    frame.check().unwrap();
+    assert_eq!((frame.cloud.width, frame.cloud.height), (W, H));
+    assert_eq!(frame.camera_frame, "camera");
+    let mut checked = 0;
+    for r in 0..H {
+        for c in 0..W {
+            let p = frame.cloud.points[r * W + c];
+            if (c, r) == (0, 0) {
+                assert!(p.iter().all(|v| v.is_nan()), "hole must be NaN, got {p:?}");
+                continue;
+            }
+            let z = if in_box(c, r) { 0.6 } else { 0.7 };
+            // exact up to z16 quantisation (1 mm units, values are whole mm) and f32
+            assert!((p[2] as f64 - z).abs() < 1e-5, "z at ({c},{r}) = {}", p[2]);
+            let x = (c as f64 - PPX) / FX * z;
+            let y = (r as f64 - PPY) / FY * z;
+            assert!(
+                (p[0] as f64 - x).abs() < 1e-5,
+                "x at ({c},{r}) = {} vs {x}",
+                p[0]
+            );
+            assert!(
+                (p[1] as f64 - y).abs() < 1e-5,
+                "y at ({c},{r}) = {} vs {y}",
+                p[1]
+            );
+            let rgb = &frame.image.data[(r * W + c) * 3..][..3];
+            let want: [u8; 3] = if in_box(c, r) {
+                [20, 180, 40]
+            } else {
+                [200, 0, 0]
+            };
+            assert_eq!(rgb, want, "colour at ({c},{r})");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, W * H - 1);
+}
+
+#[tokio::test]
+async fn range_limits_mask_points() {
+    let mut sensor = open();
+    let mut s = sensor.settings();
+    s.max_range = 0.65;
+    sensor.set_settings(s).unwrap();
+    let frame = sensor.capture(Duration::from_secs(5)).await.expect("frame");
+    let valid = frame.cloud.points.iter().filter(|p| !p[2].is_nan()).count();
+    assert_eq!(
+        valid,
+        32 * 24,
+        "only the box top (0.6 m) is nearer than 0.65 m"
+    );
+}
+
+#[tokio::test]
+async fn a_finished_recording_times_out_instead_of_hanging() {
+    let mut sensor = open();
+    let mut frames = 0;
+    let err = loop {
+        match sensor.capture(Duration::from_millis(1500)).await {
+            Ok(_) => frames += 1,
+            Err(e) => break e,
+        }
+        assert!(frames <= 5, "recording holds 5 frames");
+    };
+    assert!(frames >= 1);
+    assert!(matches!(err, SensorError::Timeout(_)), "{err}");
+}
+
+#[test]
+fn missing_and_corrupt_files_are_clear_errors() {
+    let missing = RealSenseSensor::open(
+        "rs",
+        RealSenseSource::Bag {
+            path: "/nonexistent/x.bag".into(),
+            looping: false,
+        },
+        RealSenseOptions::default(),
+    );
+    let err = missing.err().expect("missing file must fail");
+    assert!(err.to_string().contains("/nonexistent/x.bag"), "{err}");
+
+    let dir = std::env::temp_dir().join(format!("rs-corrupt-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let path = dir.join("corrupt.bag");
+    std::fs::write(&path, b"#ROSBAG V2.0\nnot really a bag").unwrap();
+    let corrupt = RealSenseSensor::open(
+        "rs",
+        RealSenseSource::Bag {
+            path: path.clone(),
+            looping: false,
+        },
+        RealSenseOptions::default(),
+    );
+    let err = corrupt.err().expect("corrupt file must fail");
+    assert!(err.to_string().contains("corrupt.bag"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
+}
