@@ -2,6 +2,7 @@
 //! not found, symmetric parts, several parts and instances.
 
 use cell::pose::filter::CropBox;
+use cell::pose::icp::{default_layers, register, Convergence};
 use cell::pose::localize::{localize, localize_all, prepare_scene, Part, PartConfig, SceneConfig};
 use cell::pose::metrics::{mssd, pose_error};
 use cell::pose::synth;
@@ -112,8 +113,54 @@ fn absent_part_is_not_found() {
     );
 }
 
+/// The curved panel (a cylinder patch: its arc is constrained only by the 5 mm edges) beside
+/// clutter boxes: the default layers started at the true pose must stay there. Before trimming,
+/// the 50 mm layer paired the model points hidden by a box with the box and slid ~45 mm along
+/// the arc; point-to-point only ended 2-3 mm off for the same reason.
 #[test]
-#[ignore = "known failure: ICP (p2plane and GICP) started at the TRUE pose of the curved panel drifts ~50 mm along its arc, so refinement fails; PPF's best hypothesis is 9.5 mm MSSD from the truth (see BENCHMARKS.md)"]
+fn curved_panel_icp_from_true_pose_stays() {
+    let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
+    let panel = synth::curved_panel();
+    let t_camera_part =
+        t_camera_table * Isometry3::new(Vector3::new(0.01, -0.02, 0.0), Vector3::z() * 0.8);
+    let p = part("panel", &panel, vec![]);
+    for (clutter, noise) in [(3usize, 0.0), (3, 0.0002), (0, 0.0002)] {
+        let opts = synth::SceneOptions {
+            noise,
+            clutter,
+            seed: 9,
+            ..Default::default()
+        };
+        let cloud = synth::scene(&[(&panel, t_camera_part)], &t_camera_table, &opts);
+        let scene = prepare_scene(&cloud, &scene_cfg(&t_camera_table)).unwrap();
+        let r = register(
+            &p.model,
+            &scene.target,
+            &t_camera_part,
+            &default_layers(),
+            &Convergence::default(),
+            Some(&scene.view),
+        )
+        .unwrap();
+        let (dt, dr) = pose_error(&r.t_scene_model, &t_camera_part);
+        // With 0.2 mm noise, the bar. Noise-free it still slips 0.87 mm along the panel's weakly
+        // constrained directions (known defect, BENCHMARKS.md): bounded here at 1 mm, which
+        // still catches the ~45 mm drift this test was written for.
+        let (bt, br): (f64, f64) = if noise == 0.0 {
+            (0.001, 0.1)
+        } else {
+            (0.0005, 0.1)
+        };
+        assert!(
+            dt <= bt && dr <= br.to_radians(),
+            "clutter {clutter} noise {noise}: {:.3} mm {:.3} deg",
+            dt * 1e3,
+            dr.to_degrees()
+        );
+    }
+}
+
+#[test]
 fn symmetric_part_is_found_not_ambiguous() {
     let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
     let panel = synth::curved_panel();

@@ -88,6 +88,22 @@ pub struct Layer {
     /// neighbouring face.
     #[serde(default = "default_normal_angle")]
     pub max_normal_angle: f64,
+    /// Trimming: each iteration drops the correspondences farther than this multiple of the
+    /// median correspondence distance (never below two model spacings). A wide layer otherwise
+    /// pairs model points hidden by clutter (or missing from the capture) with the clutter next
+    /// to them, and on a part whose surface leaves a direction weakly constrained (a cylinder's
+    /// arc) those few wrong pairs drag the pose along it. `None` keeps every pair within
+    /// `max_distance`.
+    #[serde(default)]
+    pub trim: Option<f64>,
+    /// Point-to-plane only: weight of a point-to-point term added to each correspondence. A
+    /// curved or prismatic part (a cylinder patch) leaves the slide along its axis and arc
+    /// constrained only by its narrow edges; the planar residual is blind there, so small
+    /// sampling biases move the pose freely. A small point term makes those directions
+    /// observable while the planar term still dominates the well-constrained ones. 0 is pure
+    /// point-to-plane.
+    #[serde(default)]
+    pub point_weight: f64,
 }
 
 impl Layer {
@@ -98,16 +114,24 @@ impl Layer {
             method,
             kernel: Kernel::None,
             max_normal_angle: default_normal_angle(),
+            trim: None,
+            point_weight: 0.0,
         }
     }
 }
 
 /// The layers used when a part names none: 50 mm → 10 mm → 3 mm (DESIGN §4), point-to-plane,
-/// the last with a Huber kernel.
+/// the two wide ones trimmed at 3 × the median distance, the last with a Huber kernel.
 pub fn default_layers() -> Vec<Layer> {
     vec![
-        Layer::new(0.05, 30, Method::PointToPlane),
-        Layer::new(0.01, 30, Method::PointToPlane),
+        Layer {
+            trim: Some(3.0),
+            ..Layer::new(0.05, 30, Method::PointToPlane)
+        },
+        Layer {
+            trim: Some(3.0),
+            ..Layer::new(0.01, 30, Method::PointToPlane)
+        },
         Layer {
             kernel: Kernel::Huber(0.001),
             ..Layer::new(0.003, 30, Method::PointToPlane)
@@ -332,6 +356,7 @@ fn skew(a: &Vector3<f64>) -> Matrix3<f64> {
 fn step(
     method: Method,
     kernel: Kernel,
+    point_weight: f64,
     model: &Model,
     target: &Target,
     t: &Isometry3<f64>,
@@ -400,6 +425,17 @@ fn step(
                             );
                             h += j * j.transpose() * w;
                             g += j * (w * r);
+                            if point_weight > 0.0 {
+                                // e(ξ) = p − q + ω×a + v: ∂e/∂ω = −[a]×, ∂e/∂v = I.
+                                let e = p - q;
+                                let wp = point_weight * kernel.weight(e.norm());
+                                let mut jp = nalgebra::Matrix3x6::<f64>::zeros();
+                                jp.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-skew(&a)));
+                                jp.fixed_view_mut::<3, 3>(0, 3)
+                                    .copy_from(&Matrix3::identity());
+                                h += jp.transpose() * jp * wp;
+                                g += jp.transpose() * e * wp;
+                            }
                         } else {
                             let ns = rot * v3(&model.normals[c.src as usize]);
                             let m = (plane_cov(&n) + plane_cov(&ns))
@@ -450,6 +486,19 @@ pub(crate) fn kabsch_rotation(h: &Matrix3<f64>) -> Option<Matrix3<f64>> {
     Some(u * d * vt)
 }
 
+/// Drop the correspondences farther than `factor` × the median distance (at least `floor`).
+fn trim(corr: &mut Vec<Corr>, factor: f64, floor: f64) {
+    // NaN or non-positive factors trim nothing.
+    if corr.is_empty() || factor.is_nan() || factor <= 0.0 {
+        return;
+    }
+    let mut d2: Vec<f32> = corr.iter().map(|c| c.d2).collect();
+    let mid = d2.len() / 2;
+    let median2 = *d2.select_nth_unstable_by(mid, f32::total_cmp).1 as f64;
+    let limit2 = (factor * factor * median2).max(floor * floor) as f32;
+    corr.retain(|c| c.d2 <= limit2);
+}
+
 fn stats(corr: &[Corr], visible: usize) -> (f64, f64) {
     if corr.is_empty() || visible == 0 {
         return (0.0, 0.0);
@@ -491,7 +540,7 @@ pub fn register(
         let mut converged = false;
         let mut prev_rmse = f64::INFINITY;
         for _ in 0..layer.max_iterations {
-            let corr = correspondences(
+            let mut corr = correspondences(
                 model,
                 &visible,
                 target,
@@ -499,6 +548,9 @@ pub fn register(
                 layer.max_distance,
                 layer.max_normal_angle,
             );
+            if let Some(k) = layer.trim {
+                trim(&mut corr, k, 2.0 * model.spacing);
+            }
             if corr.len() < 6 {
                 return Err(IcpError::TooFewCorrespondences {
                     layer: li,
@@ -507,7 +559,15 @@ pub fn register(
                 });
             }
             let (_, rmse) = stats(&corr, visible.len());
-            let Some(dt) = step(layer.method, layer.kernel, model, target, &t, &corr) else {
+            let Some(dt) = step(
+                layer.method,
+                layer.kernel,
+                layer.point_weight,
+                model,
+                target,
+                &t,
+                &corr,
+            ) else {
                 break;
             };
             t = dt * t;
