@@ -6,6 +6,7 @@
 use clap::{Parser, Subcommand};
 
 pub mod calib_cmd;
+pub mod pose_eval;
 pub mod pose_localize;
 pub mod program_time;
 pub mod robot_check;
@@ -58,6 +59,8 @@ pub enum RobotCommand {
 pub enum PoseCommand {
     /// Pose of a model (mesh or cloud) in a scene cloud.
     Localize(pose_localize::LocalizeArgs),
+    /// Localization accuracy, success rates and timings over simulated scenes of the demo parts.
+    Eval(pose_eval::EvalArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -88,6 +91,7 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Robot(RobotCommand::Check(a)) => robot_check::run(&a, json),
         Command::Calib(c) => calib_cmd::run(&c, json),
         Command::Pose(PoseCommand::Localize(a)) => pose_localize::run(&a, json),
+        Command::Pose(PoseCommand::Eval(a)) => pose_eval::run(&a, json),
         Command::Program(ProgramCommand::Time(a)) => program_time::run(&a, json),
         Command::Sim(a) => sim_cmd::run(&a, json),
     }

@@ -7,6 +7,7 @@
 //! for several parts and instances. Every pose is named `T_a_b` (DESIGN §3); the main result is
 //! `T_scene_model`, mapping model (part) coordinates into the scene cloud's frame.
 
+pub mod eval;
 pub mod filter;
 pub mod frames;
 pub mod freespace;
