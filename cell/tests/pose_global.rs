@@ -25,17 +25,16 @@ fn scene_cfg(t_camera_table: &Isometry3<f64>) -> SceneConfig {
     }
 }
 
+/// The parts of these tests: 1.5 mm samples; 4 refined hypotheses from the best 30 vote
+/// clusters (defaults 8 of 60), which halves the test time and still finds every part here.
 fn part(name: &str, mesh: &cell::pose::mesh::Mesh, syms: Vec<Isometry3<f64>>) -> Part {
-    Part::from_mesh(
-        name,
-        mesh,
-        syms,
-        PartConfig {
-            spacing: 0.0015,
-            ..Default::default()
-        },
-    )
-    .unwrap()
+    let mut cfg = PartConfig {
+        spacing: 0.0015,
+        ..Default::default()
+    };
+    cfg.global.hypotheses = 4;
+    cfg.global.candidates = 30;
+    Part::from_mesh(name, mesh, syms, cfg).unwrap()
 }
 
 #[test]
