@@ -483,6 +483,7 @@ fn desc(kind: SensorKind, source: Option<&str>, settings: &str) -> SensorDesc {
         serial: None,
         source: source.map(PathBuf::from),
         settings: Some(settings.parse::<toml::Table>().unwrap()),
+        collision_box: None,
     }
 }
 
