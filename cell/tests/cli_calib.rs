@@ -1,12 +1,14 @@
 //! `cell calib handeye | detect | intrinsics` end to end through the binary.
 
+mod support;
+
 use calib::render::{render, RenderOptions};
 use calib::synth::{default_intrinsics, scene, Board};
 use calib::Setup;
 use cell_types::{Intrinsics, Pose};
 use serde_json::{json, Value};
 use std::path::PathBuf;
-use std::process::Command;
+use support::run;
 
 const BOARD: Board = Board {
     cols: 9,
@@ -18,18 +20,6 @@ fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("cell_cli_calib_{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d.join(name)
-}
-
-fn run(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_cell"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into(),
-        String::from_utf8_lossy(&o.stderr).into(),
-    )
 }
 
 fn write(name: &str, v: &Value) -> String {

@@ -1,22 +1,12 @@
 //! `cell check CELL.toml --program NAME --part-pose POSE.json` on the demo cell and broken
 //! variants of it.
 
+mod support;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use support::run;
 
 const ASSETS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/../assets");
-
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cell"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
 
 /// A copy of the demo cell in its own folder, with the program text and cell text edited.
 fn cell_variant(name: &str, edit_cell: &str, edit_program: impl Fn(String) -> String) -> PathBuf {

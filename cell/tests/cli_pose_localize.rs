@@ -1,6 +1,8 @@
 //! `cell pose localize` end to end through the binary: a sampled block model in a synthetic
 //! structured-light scene, with and without --init, and bad files.
 
+mod support;
+
 use cell::pose::io;
 use cell::pose::metrics::pose_error;
 use cell::pose::sample::sample_surface_spacing;
@@ -9,24 +11,12 @@ use cell_types::Pose;
 use nalgebra::{Isometry3, Vector3};
 use serde_json::Value;
 use std::path::PathBuf;
-use std::process::Command;
+use support::run;
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("cell_cli_pose_{}", std::process::id()));
     std::fs::create_dir_all(&d).unwrap();
     d.join(name)
-}
-
-fn run(args: &[&str]) -> (i32, String, String) {
-    let o = Command::new(env!("CARGO_BIN_EXE_cell"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        o.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&o.stdout).into(),
-        String::from_utf8_lossy(&o.stderr).into(),
-    )
 }
 
 /// Writes model.ply (block samples with normals, part frame) and scene.ply (the block on no

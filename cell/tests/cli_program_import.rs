@@ -1,19 +1,9 @@
 //! `cell program import FILE --frame part:door [--out PROG.toml]`.
 
-use std::path::PathBuf;
-use std::process::Command;
+mod support;
 
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cell"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use std::path::PathBuf;
+use support::run;
 
 fn dir(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("cli-import-{}-{name}", std::process::id()));

@@ -1,7 +1,9 @@
 //! `cell robot check CELL.toml --configs CONFIGS.json` end to end with the project's UR5e.
 
+mod support;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use support::run;
 
 const UR5E: &str = concat!(
     env!("CARGO_MANIFEST_DIR"),
@@ -36,18 +38,6 @@ pose = {{ translation = [0.0, 0.0, -0.03], rotation = [0, 0, 0, 1] }}
     let p = d.join("cell.toml");
     std::fs::write(&p, text).unwrap();
     p
-}
-
-fn run(args: &[&str]) -> (i32, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_cell"))
-        .args(args)
-        .output()
-        .unwrap();
-    (
-        out.status.code().unwrap_or(-1),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
 }
 
 /// `cell robot check CELL --configs CONFIGS --acm-samples 0` (allowed pairs: adjacent links only).
