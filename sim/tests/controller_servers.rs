@@ -249,6 +249,14 @@ async fn rtde_handshake_and_data_bytes() {
     let out_id = p[0];
     assert!(out_id >= 1);
     assert_eq!(&p[1..], b"DOUBLE,VECTOR6D,INT32");
+    // a trailing comma (ur_rtde ends its list with one) leaves an empty name that is ignored
+    let mut o = 500.0f64.to_be_bytes().to_vec();
+    o.extend_from_slice(b"timestamp,actual_q,robot_mode,");
+    send(&mut s, b'O', &o).await;
+    let (t, p) = recv_not_m(&mut s).await;
+    assert_eq!(t, b'O');
+    assert_eq!(p[0], out_id);
+    assert_eq!(&p[1..], b"DOUBLE,VECTOR6D,INT32");
     // I: two recipes; a second client gets IN_USE
     send(
         &mut s,

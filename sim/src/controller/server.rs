@@ -612,6 +612,9 @@ async fn rtde_conn(
                         None
                     }
                     ClientPackage::SetupOutputs { frequency, variables } => {
+                        // Clients such as ur_rtde end the name list with a comma; the
+                        // controller ignores the empty name that leaves.
+                        let variables: Vec<String> = variables.into_iter().filter(|v| !v.trim().is_empty()).collect();
                         let f = frequency.unwrap_or(125.0);
                         let mut fields = Vec::new();
                         let mut reply_fields = Vec::new();
@@ -632,6 +635,7 @@ async fn rtde_conn(
                         Some(RobotPackage::SetupOutputs { recipe_id, fields: reply_fields })
                     }
                     ClientPackage::SetupInputs { variables } => {
+                        let variables: Vec<String> = variables.into_iter().filter(|v| !v.trim().is_empty()).collect();
                         let mut fields = Vec::new();
                         let mut reply_fields = Vec::new();
                         if let Ok(s) = shared.lock() {
