@@ -17,15 +17,11 @@ const BOARD: Board = Board {
 };
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cell_cli_calib_{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+    support::scratch("cell_cli_calib", name)
 }
 
 fn write(name: &str, v: &Value) -> String {
-    let p = tmp(name);
-    std::fs::write(&p, serde_json::to_string_pretty(v).unwrap()).unwrap();
-    p.display().to_string()
+    support::write_json(tmp(name), v)
 }
 
 fn pose(v: &Value) -> Pose {

@@ -14,9 +14,7 @@ use std::path::PathBuf;
 use support::run;
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("cell_cli_pose_{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d.join(name)
+    support::scratch("cell_cli_pose", name)
 }
 
 /// Writes model.ply (block samples with normals, part frame) and scene.ply (the block on no
