@@ -5,7 +5,10 @@
 //!    alternating dark/bright sectors, point-symmetric about the centre, with enough contrast.
 //! 3. The grid is grown from seeds: the next corner is predicted by extrapolating along grid lines
 //!    (quadratic, which follows perspective) or by parallelogram completion, and the nearest
-//!    candidate within a fraction of the local spacing is taken.
+//!    candidate within a fraction of the local spacing is taken. Every link between
+//!    neighbouring corners must lie on a dark/bright edge whose sign alternates like the
+//!    squares of a checkerboard, which keeps the growth on the board; a few stray corners
+//!    left outside a unique complete window are dropped.
 //! 4. The grid must be complete and exactly COLS × ROWS (either way round): partial boards and
 //!    boards of another size are refused with the size that was found.
 //! 5. Order (DESIGN §5): row-major, `+x` along the `cols` direction, `+y` along `rows`, a right-
@@ -13,7 +16,10 @@
 //!    the one next to a dark outer square when `cols + rows` is odd (OpenCV's standard boards);
 //!    otherwise the one nearest the image's top-left.
 //! 6. Sub-pixel refinement: the `cornerSubPix` criterion — the corner is the point that every
-//!    image gradient in a window around it is orthogonal to — iterated to 1e-4 px.
+//!    image gradient in a window around it is orthogonal to — iterated to 1e-3 px, on the image
+//!    smoothed by a Gaussian of σ = 0.8 px. A checkerboard corner is point-symmetric, so a
+//!    symmetric blur does not move it; it band-limits crisp renders, whose aliased edges
+//!    otherwise bias the estimate by several hundredths of a pixel.
 
 use crate::CalibError;
 use std::collections::HashMap;
@@ -129,8 +135,9 @@ fn saddle_response(s: &Gray) -> Gray {
     out
 }
 
-/// Ring test: four alternating, point-symmetric sectors with contrast.
-fn ring_ok(img: &Gray, x: f64, y: f64, radius: f64) -> bool {
+/// Ring test: four alternating, point-symmetric sectors with contrast. Returns the contrast
+/// (brightest minus darkest sample on the ring) when the test passes.
+fn ring_ok(img: &Gray, x: f64, y: f64, radius: f64) -> Option<f64> {
     const N: usize = 32;
     let vals: Vec<f64> = (0..N)
         .map(|k| {
@@ -141,28 +148,35 @@ fn ring_ok(img: &Gray, x: f64, y: f64, radius: f64) -> bool {
     let max = vals.iter().cloned().fold(f64::MIN, f64::max);
     let min = vals.iter().cloned().fold(f64::MAX, f64::min);
     if max - min < 0.04 {
-        return false;
+        return None;
     }
     let mid = 0.5 * (max + min);
     let signs: Vec<bool> = vals.iter().map(|v| *v > mid).collect();
     let changes = (0..N).filter(|&k| signs[k] != signs[(k + 1) % N]).count();
     if changes != 4 {
-        return false;
+        return None;
     }
     let sym = (0..N / 2).filter(|&k| signs[k] == signs[k + N / 2]).count();
-    sym + 4 >= N / 2
+    (sym + 4 >= N / 2).then_some(max - min)
 }
 
-/// Corner candidates (integer positions), strongest first.
-fn candidates(img: &Gray) -> Vec<(f64, f64, f32)> {
+/// A corner candidate: integer position, saddle response, ring contrast.
+struct Candidate {
+    p: P,
+    response: f32,
+    contrast: f64,
+}
+
+/// Corner candidates, strongest first, and the lightly smoothed image they were verified on.
+fn candidates(img: &Gray) -> (Vec<Candidate>, Gray) {
     let s = gaussian(img, 2.0);
     let r = saddle_response(&s);
     let max = r.data.iter().cloned().fold(0.0f32, f32::max);
+    let lite = gaussian(img, 1.0);
     if max <= 0.0 {
-        return Vec::new();
+        return (Vec::new(), lite);
     }
     let thr = max * 0.01;
-    let lite = gaussian(img, 1.0);
     let (w, h) = (img.width, img.height);
     let nms = 4usize;
     let mut out = Vec::new();
@@ -185,14 +199,47 @@ fn candidates(img: &Gray) -> Vec<(f64, f64, f32)> {
             if !is_max {
                 continue;
             }
-            if ring_ok(&lite, x as f64, y as f64, 4.0) && ring_ok(&lite, x as f64, y as f64, 6.5) {
-                out.push((x as f64, y as f64, v));
+            let (xf, yf) = (x as f64, y as f64);
+            if let (Some(c1), Some(c2)) = (ring_ok(&lite, xf, yf, 4.0), ring_ok(&lite, xf, yf, 6.5))
+            {
+                out.push(Candidate {
+                    p: [xf, yf],
+                    response: v,
+                    contrast: c1.min(c2),
+                });
             }
         }
     }
-    out.sort_by(|a, b| b.2.total_cmp(&a.2));
+    out.sort_by(|a, b| b.response.total_cmp(&a.response));
     out.truncate(5000);
-    out
+    (out, lite)
+}
+
+/// The edge between two adjacent inner corners `a` → `b` separates a dark and a bright square:
+/// the signed contrast across the segment (left minus right of `a → b`), sampled at three
+/// points along it a quarter of its length to either side, must keep its sign and exceed
+/// `min_contrast` everywhere. Returns the sign. A background corner that happens to sit where
+/// the grid predicts one rarely has such an edge to its neighbour, which is what keeps the
+/// grid from growing off the board into clutter.
+fn edge_sign(img: &Gray, a: P, b: P, min_contrast: f64) -> Option<f64> {
+    let d = sub(b, a);
+    let len = norm(d);
+    if len < 3.0 {
+        return None;
+    }
+    let n = [-d[1] / len, d[0] / len];
+    let off = 0.25 * len;
+    let mut sign = 0.0;
+    for t in [0.3, 0.5, 0.7] {
+        let m = [a[0] + t * d[0], a[1] + t * d[1]];
+        let v = img.sample(m[0] + off * n[0], m[1] + off * n[1])
+            - img.sample(m[0] - off * n[0], m[1] - off * n[1]);
+        if v.abs() < min_contrast || (sign != 0.0 && v.signum() != sign) {
+            return None;
+        }
+        sign = v.signum();
+    }
+    Some(sign)
 }
 
 type P = [f64; 2];
@@ -206,6 +253,11 @@ fn norm(a: P) -> f64 {
 
 struct Grower<'a> {
     pts: &'a [P],
+    contrast: &'a [f64],
+    img: &'a Gray,
+    /// Edge sign of the link (0,0)→(1,0) and (0,0)→(0,1); it alternates with the parity of the
+    /// lower cell (the squares of a checkerboard alternate).
+    sign: [f64; 2],
     used: Vec<bool>,
     grid: HashMap<(i32, i32), usize>,
     cell_size: f64,
@@ -213,11 +265,12 @@ struct Grower<'a> {
 }
 
 impl<'a> Grower<'a> {
-    fn nearest(&self, p: P, tol: f64) -> Option<usize> {
+    /// Unused candidates within `tol` of `p`, nearest first.
+    fn near(&self, p: P, tol: f64) -> Vec<usize> {
         let cx = (p[0] / self.cell_size).floor() as i64;
         let cy = (p[1] / self.cell_size).floor() as i64;
         let reach = (tol / self.cell_size).ceil() as i64 + 1;
-        let mut best: Option<(f64, usize)> = None;
+        let mut found: Vec<(f64, usize)> = Vec::new();
         for gy in cy - reach..=cy + reach {
             for gx in cx - reach..=cx + reach {
                 if let Some(v) = self.buckets.get(&(gx, gy)) {
@@ -226,14 +279,45 @@ impl<'a> Grower<'a> {
                             continue;
                         }
                         let d = norm(sub(self.pts[i], p));
-                        if d < tol && best.is_none_or(|b| d < b.0) {
-                            best = Some((d, i));
+                        if d < tol {
+                            found.push((d, i));
                         }
                     }
                 }
             }
         }
-        best.map(|b| b.1)
+        found.sort_by(|a, b| a.0.total_cmp(&b.0));
+        found.into_iter().map(|f| f.1).collect()
+    }
+
+    /// Whether candidate `i` placed at cell `t` has a board edge of the right sign to every
+    /// neighbour already in the grid.
+    fn links_ok(&self, t: (i32, i32), i: usize) -> bool {
+        for (axis, d) in [(0usize, (1, 0)), (1, (0, 1))] {
+            for back in [false, true] {
+                let o = if back {
+                    (t.0 - d.0, t.1 - d.1)
+                } else {
+                    (t.0 + d.0, t.1 + d.1)
+                };
+                let Some(&j) = self.grid.get(&o) else {
+                    continue;
+                };
+                // Link from the lower cell to the higher one.
+                let (lo, a, b) = if back { (o, j, i) } else { (t, i, j) };
+                let parity = if (lo.0 + lo.1).rem_euclid(2) == 0 {
+                    1.0
+                } else {
+                    -1.0
+                };
+                let min_c = 0.3 * self.contrast[a].min(self.contrast[b]);
+                match edge_sign(self.img, self.pts[a], self.pts[b], min_c) {
+                    Some(s) if s == parity * self.sign[axis] => {}
+                    _ => return false,
+                }
+            }
+        }
+        true
     }
 
     fn pos(&self, c: (i32, i32)) -> Option<P> {
@@ -279,7 +363,11 @@ impl<'a> Grower<'a> {
                     let Some((pred, step)) = self.predict(c, d) else {
                         continue;
                     };
-                    if let Some(i) = self.nearest(pred, 0.3 * step) {
+                    let pick = self
+                        .near(pred, 0.3 * step)
+                        .into_iter()
+                        .find(|&i| self.links_ok(t, i));
+                    if let Some(i) = pick {
                         self.used[i] = true;
                         self.grid.insert(t, i);
                         added = true;
@@ -310,7 +398,7 @@ pub fn detect_checkerboard(
             img.width, img.height
         )));
     }
-    let cand = candidates(img);
+    let (cand, lite) = candidates(img);
     if cand.len() < cols * rows {
         return Err(CalibError::NotFound(format!(
             "partial board or no board in view: found only {} corner-like points, a {cols}x{rows} board has {}",
@@ -318,7 +406,8 @@ pub fn detect_checkerboard(
             cols * rows
         )));
     }
-    let pts: Vec<P> = cand.iter().map(|c| [c.0, c.1]).collect();
+    let pts: Vec<P> = cand.iter().map(|c| c.p).collect();
+    let contrast: Vec<f64> = cand.iter().map(|c| c.contrast).collect();
     let cell_size = 16.0;
     let mut buckets: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
     for (i, p) in pts.iter().enumerate() {
@@ -356,8 +445,18 @@ pub fn detect_checkerboard(
         if d2 > 2.5 * d1 {
             continue;
         }
+        let min_c = |a: usize, b: usize| 0.3 * contrast[a].min(contrast[b]);
+        let (Some(s1), Some(s2)) = (
+            edge_sign(&lite, s, pts[n1], min_c(seed, n1)),
+            edge_sign(&lite, s, pts[n2], min_c(seed, n2)),
+        ) else {
+            continue;
+        };
         let mut g = Grower {
             pts: &pts,
+            contrast: &contrast,
+            img: &lite,
+            sign: [s1, s2],
             used: vec![false; pts.len()],
             grid: HashMap::new(),
             cell_size,
@@ -368,10 +467,11 @@ pub fn detect_checkerboard(
             g.grid.insert(c, i);
         }
         g.grow(limit);
-        let better = best.as_ref().is_none_or(|b| g.grid.len() > b.len());
-        let done = g.grid.len() == cols * rows && is_rect(&g.grid, cols, rows);
+        let grid = board_window(g.grid, cols, rows);
+        let better = best.as_ref().is_none_or(|b| grid.len() > b.len());
+        let done = grid.len() == cols * rows && is_rect(&grid, cols, rows);
         if better {
-            best = Some(g.grid);
+            best = Some(grid);
         }
         if done {
             break;
@@ -421,15 +521,55 @@ pub fn detect_checkerboard(
         cells.insert(key, pts[k]);
     }
     let mut order = ordering(img, &cells, cols, rows);
-    // Sub-pixel refinement.
-    let smooth = gaussian(img, 1.5);
-    let (gx, gy) = gradients(&smooth);
+    // Sub-pixel refinement on the unsmoothed image, in a window of up to 23 × 23 px (OpenCV's
+    // customary `cornerSubPix` window of half-size 11), smaller where the squares are too small
+    // for it to stay clear of the neighbouring corners.
     let spacing = min_spacing(&order, cols, rows);
-    let half = (0.45 * spacing).clamp(3.0, 20.0);
+    let half = ((0.4 * spacing).floor() as i64).clamp(2, 11);
+    let band_limited = gaussian(img, 0.8);
     for p in order.iter_mut() {
-        *p = corner_subpix(&gx, &gy, *p, half);
+        *p = corner_subpix(&band_limited, *p, half);
     }
     Ok(order)
+}
+
+/// A grown grid can carry a few stray corners outside the board (clutter that passed every
+/// test). If exactly one placement of a complete `cols × rows` window (either way round) exists,
+/// keep only that window; otherwise (none, or several: a bigger board) leave the grid as it is
+/// so that the size check reports what was found.
+fn board_window(
+    g: HashMap<(i32, i32), usize>,
+    cols: usize,
+    rows: usize,
+) -> HashMap<(i32, i32), usize> {
+    if g.len() <= cols * rows {
+        return g;
+    }
+    let (i0, i1, j0, j1) = bbox(&g);
+    let mut found: Vec<(i32, i32, i32, i32)> = Vec::new();
+    let sizes = if cols == rows {
+        vec![(cols, rows)]
+    } else {
+        vec![(cols, rows), (rows, cols)]
+    };
+    for (w, h) in sizes {
+        let (w, h) = (w as i32, h as i32);
+        for a in i0..=i1 - w + 1 {
+            for b in j0..=j1 - h + 1 {
+                let complete = (a..a + w).all(|i| (b..b + h).all(|j| g.contains_key(&(i, j))));
+                if complete {
+                    found.push((a, b, w, h));
+                }
+            }
+        }
+    }
+    if found.len() != 1 {
+        return g;
+    }
+    let (a, b, w, h) = found[0];
+    g.into_iter()
+        .filter(|((i, j), _)| (a..a + w).contains(i) && (b..b + h).contains(j))
+        .collect()
 }
 
 fn is_rect(g: &HashMap<(i32, i32), usize>, cols: usize, rows: usize) -> bool {
@@ -529,66 +669,105 @@ fn ordering(img: &Gray, cells: &HashMap<(usize, usize), P>, cols: usize, rows: u
     options.into_iter().next().unwrap_or_default()
 }
 
-/// Central-difference gradients.
-pub fn gradients(img: &Gray) -> (Gray, Gray) {
-    let (w, h) = (img.width, img.height);
-    let mut gx = Gray::new(w, h);
-    let mut gy = Gray::new(w, h);
-    for y in 1..h - 1 {
-        for x in 1..w - 1 {
-            gx.data[y * w + x] = 0.5 * (img.at(x + 1, y) - img.at(x - 1, y));
-            gy.data[y * w + x] = 0.5 * (img.at(x, y + 1) - img.at(x, y - 1));
-        }
-    }
-    (gx, gy)
+/// Keys' cubic convolution weights (a = −0.5) for the four taps around a sample at offset `t`
+/// in [0, 1) from the second tap.
+fn cubic_weights(t: f64) -> [f64; 4] {
+    let t2 = t * t;
+    let t3 = t2 * t;
+    [
+        -0.5 * t3 + t2 - 0.5 * t,
+        1.5 * t3 - 2.5 * t2 + 1.0,
+        -1.5 * t3 + 2.0 * t2 + 0.5 * t,
+        0.5 * t3 - 0.5 * t2,
+    ]
 }
 
-/// `cornerSubPix` criterion: q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p over the pixels p of a window of
-/// half-size `half` px around q (Gaussian weights centred on q). Gradients are taken at pixel
-/// centres, never interpolated, which keeps the estimate free of interpolation bias.
-pub fn corner_subpix(gx: &Gray, gy: &Gray, start: P, half: f64) -> P {
+/// The (2·half+3)² window of `img` centred on `q`, resampled with cubic convolution (clamped at
+/// the border). All samples share one sub-pixel phase, so the weights are computed once.
+fn resample_window(img: &Gray, q: P, half: i64, out: &mut [f64]) {
+    let m = (2 * half + 3) as usize;
+    let (fx, fy) = (q[0].floor(), q[1].floor());
+    let (wx, wy) = (cubic_weights(q[0] - fx), cubic_weights(q[1] - fy));
+    let (x0, y0) = (fx as i64 - half - 1, fy as i64 - half - 1);
+    let (w, h) = (img.width as i64, img.height as i64);
+    let at = |x: i64, y: i64| img.at(x.clamp(0, w - 1) as usize, y.clamp(0, h - 1) as usize) as f64;
+    for i in 0..m as i64 {
+        for j in 0..m as i64 {
+            let (x, y) = (x0 + j, y0 + i);
+            let mut v = 0.0;
+            for (a, wya) in wy.iter().enumerate() {
+                let yy = y - 1 + a as i64;
+                let row = wx[0] * at(x - 1, yy)
+                    + wx[1] * at(x, yy)
+                    + wx[2] * at(x + 1, yy)
+                    + wx[3] * at(x + 2, yy);
+                v += wya * row;
+            }
+            out[i as usize * m + j as usize] = v;
+        }
+    }
+}
+
+/// `cornerSubPix` criterion: every image gradient in a window around the corner q is orthogonal
+/// to the vector from q to where it is taken, so q = (Σ w g gᵀ)⁻¹ Σ w g gᵀ p. As in OpenCV, the
+/// (2·half+1)² window is resampled around the current estimate at every iteration, weighted by
+/// exp(−(x/half)² − (y/half)²), and its gradients are central differences; unlike OpenCV the
+/// resampling is cubic, not bilinear: bilinear resampling of crisp edges pulls the corner
+/// towards the pixel grid by several hundredths of a pixel (on blurred real photographs both
+/// agree to a few thousandths). Iterated until the step is below 1e-3 px (30 iterations at
+/// most); a result further than `half` from the start is a failed refinement and the start is
+/// kept.
+pub fn corner_subpix(img: &Gray, start: P, half: i64) -> P {
+    let n = (2 * half + 1) as usize;
+    let m = n + 2;
+    let hf = half as f64;
+    let mask: Vec<f64> = (0..n * n)
+        .map(|k| {
+            let y = ((k / n) as i64 - half) as f64 / hf;
+            let x = ((k % n) as i64 - half) as f64 / hf;
+            (-(x * x) - y * y).exp()
+        })
+        .collect();
+    let mut win = vec![0.0f64; m * m];
     let mut q = start;
-    let r = half.ceil() as i64 + 1;
-    let sigma2 = (half * half).max(1.0);
-    let (w, h) = (gx.width as i64, gx.height as i64);
-    for _ in 0..40 {
+    for _ in 0..30 {
+        resample_window(img, q, half, &mut win);
         let (mut a, mut b, mut c, mut bx, mut by) = (0.0, 0.0, 0.0, 0.0, 0.0);
-        let (cx, cy) = (q[0].round() as i64, q[1].round() as i64);
-        for py in cy - r..=cy + r {
-            for px in cx - r..=cx + r {
-                if px < 1 || py < 1 || px > w - 2 || py > h - 2 {
-                    continue;
-                }
-                let dx = px as f64 - q[0];
-                let dy = py as f64 - q[1];
-                let d2 = dx * dx + dy * dy;
-                if d2 > half * half {
-                    continue;
-                }
-                let wgt = (-d2 / (2.0 * sigma2)).exp();
-                let ix = gx.at(px as usize, py as usize) as f64;
-                let iy = gy.at(px as usize, py as usize) as f64;
-                let (gxx, gxy, gyy) = (ix * ix * wgt, ix * iy * wgt, iy * iy * wgt);
+        for i in 0..n {
+            let py = i as f64 - hf;
+            for j in 0..n {
+                let px = j as f64 - hf;
+                let at = (i + 1) * m + j + 1;
+                let gx = win[at + 1] - win[at - 1];
+                let gy = win[at + m] - win[at - m];
+                let w = mask[i * n + j];
+                let (gxx, gxy, gyy) = (gx * gx * w, gx * gy * w, gy * gy * w);
                 a += gxx;
                 b += gxy;
                 c += gyy;
-                bx += gxx * px as f64 + gxy * py as f64;
-                by += gxy * px as f64 + gyy * py as f64;
+                bx += gxx * px + gxy * py;
+                by += gxy * px + gyy * py;
             }
         }
         let det = a * c - b * b;
-        if det.abs() < 1e-18 {
+        if det.abs() <= f64::EPSILON * f64::EPSILON {
             break;
         }
-        let nq = [(c * bx - b * by) / det, (a * by - b * bx) / det];
-        let shift = norm(sub(nq, q));
-        if !(nq[0].is_finite() && nq[1].is_finite()) || norm(sub(nq, start)) > half {
+        let step = [(c * bx - b * by) / det, (a * by - b * bx) / det];
+        if !(step[0].is_finite() && step[1].is_finite()) {
             break;
         }
-        q = nq;
-        if shift < 1e-4 {
+        q = [q[0] + step[0], q[1] + step[1]];
+        let outside = q[0] < 0.0
+            || q[1] < 0.0
+            || q[0] > (img.width - 1) as f64
+            || q[1] > (img.height - 1) as f64;
+        if outside || norm(step) < 1e-3 {
             break;
         }
+    }
+    if (q[0] - start[0]).abs() > hf || (q[1] - start[1]).abs() > hf {
+        return start;
     }
     q
 }

@@ -94,7 +94,11 @@ fn board_order_follows_target_frame() {
             &RenderOptions::default(),
         );
         let found = detect_checkerboard(&img, 9, 6).unwrap();
-        assert!(mean_err(&found, &truth) < 0.05, "az {az}");
+        assert!(
+            mean_err(&found, &truth) < 0.05,
+            "az {az}: {}",
+            mean_err(&found, &truth)
+        );
     }
 }
 
