@@ -4,8 +4,9 @@
 //! (0, 0), 64×48 pixels, fx 60, fy 61, ppx 31.5, ppy 23.5, 5 frames.
 #![cfg(feature = "realsense")]
 
+use cell_types::cell::{Mount, Sensor as SensorDesc, SensorKind};
 use drivers::sensor::realsense::{RealSenseOptions, RealSenseSensor, RealSenseSource};
-use drivers::sensor::{Sensor, SensorError};
+use drivers::sensor::{from_description, DescriptionError, Sensor, SensorError};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -144,4 +145,51 @@ fn missing_and_corrupt_files_are_clear_errors() {
     let err = corrupt.err().expect("corrupt file must fail");
     assert!(err.to_string().contains("corrupt.bag"), "{err}");
     std::fs::remove_dir_all(&dir).ok();
+}
+
+fn described(serial: Option<&str>, source: Option<PathBuf>, settings: &str) -> SensorDesc {
+    SensorDesc {
+        name: "rs_cell".into(),
+        kind: SensorKind::Realsense,
+        mount: Mount::World,
+        pose: None,
+        calibration: None,
+        intrinsics: None,
+        intrinsics_file: None,
+        serial: serial.map(String::from),
+        source,
+        settings: Some(settings.parse::<toml::Table>().unwrap()),
+        collision_box: None,
+    }
+}
+
+/// A cell.toml `[[sensors]]` entry with `kind = "realsense"` builds this backend: `source` plays
+/// a `.bag`, `serial` asks for a camera (none is connected here: a clear error).
+#[tokio::test]
+async fn a_cell_description_entry_builds_the_realsense_backend() {
+    let desc = described(
+        None,
+        Some(bag()),
+        "loop = false\ncamera_frame = \"rs_color\"",
+    );
+    let mut sensor =
+        from_description(&desc, std::path::Path::new("/")).expect("bag from cell.toml");
+    assert_eq!(sensor.info().name, "rs_cell");
+    assert_eq!(sensor.info().serial, "RS-SYNTH-0001");
+    let frame = sensor.capture(Duration::from_secs(5)).await.expect("frame");
+    frame.check().unwrap();
+    assert_eq!((frame.cloud.width, frame.cloud.height), (W, H));
+    assert_eq!(frame.camera_frame, "rs_color");
+    assert!((frame.cloud.points[W * 24 + 8][2] - 0.7).abs() < 1e-5);
+
+    let desc = described(
+        Some("000000000000"),
+        None,
+        "width = 640\nheight = 480\nfps = 30",
+    );
+    let e = from_description(&desc, std::path::Path::new("/"))
+        .err()
+        .unwrap();
+    assert!(matches!(e, DescriptionError::Device { .. }), "{e}");
+    assert!(e.to_string().contains("000000000000"), "{e}");
 }

@@ -488,7 +488,7 @@ fn desc(kind: SensorKind, source: Option<&str>, settings: &str) -> SensorDesc {
 }
 
 #[tokio::test]
-async fn from_description_builds_replay_sensors_only() {
+async fn from_description_builds_replay_sensors() {
     let dir = tmp("describe");
     let mut rec = Recorder::create(dir.join("captures")).unwrap();
     rec.record(&mut Synthetic { n: 0 }, 1, Duration::from_secs(1))
@@ -504,11 +504,12 @@ async fn from_description_builds_replay_sensors_only() {
     let b = s.capture(Duration::from_secs(5)).await.unwrap();
     assert_eq!(a.timestamp, b.timestamp, "looped");
 
-    let e = from_description(&desc(SensorKind::Realsense, None, ""), &dir)
+    // the simulated cell builds `sim` sensors (structured light and RealSense: sensor_describe.rs)
+    let e = from_description(&desc(SensorKind::Sim, None, ""), &dir)
         .err()
         .unwrap();
     assert!(matches!(e, DescriptionError::Unsupported { .. }), "{e}");
-    assert!(e.to_string().contains("realsense"), "{e}");
+    assert!(e.to_string().contains("sim"), "{e}");
     let e = from_description(&desc(SensorKind::Replay, None, ""), &dir)
         .err()
         .unwrap();

@@ -6,12 +6,15 @@
 //! (`width × height`, row-major, NaN for pixels without a measurement) and pixel-aligned with
 //! the image and the intrinsics.
 
+pub mod describe;
 pub mod projector;
 #[cfg(feature = "realsense")]
 pub mod realsense;
 pub mod record;
 pub mod replay;
 pub mod structured_light;
+
+pub use describe::{from_description, DescriptionError};
 
 use cell_types::{Intrinsics, PointCloud};
 use serde::{Deserialize, Serialize};
@@ -236,113 +239,6 @@ pub trait Sensor: Send {
     /// Capture one frame; fails with [`SensorError::Timeout`] when it takes longer than
     /// `timeout`.
     fn capture(&mut self, timeout: Duration) -> BoxFuture<'_, Result<Frame, SensorError>>;
-}
-
-/// Why [`from_description`] could not build a sensor.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
-pub enum DescriptionError {
-    #[error("sensor {name:?}: kind {kind} cannot be built here")]
-    Unsupported { name: String, kind: String },
-    #[error("sensor {name:?}: `{field}`: {message}")]
-    Field {
-        name: String,
-        field: String,
-        message: String,
-    },
-    #[error("sensor {name:?}: {source}")]
-    Replay {
-        name: String,
-        source: replay::ReplayError,
-    },
-}
-
-/// Builds the sensor a `cell.toml` `[[sensors]]` entry declares. Relative paths are taken
-/// from `base_dir` (the folder of `cell.toml`; paths already resolved by
-/// `CellDescription` are absolute and kept). Builds `kind = "replay"` (`source`, optional
-/// `intrinsics`/`intrinsics_file`, settings `loop`, `realtime`, `depth_scale`,
-/// `camera_frame`); other kinds are an [`DescriptionError::Unsupported`] error.
-pub fn from_description(
-    desc: &cell_types::cell::Sensor,
-    base_dir: &std::path::Path,
-) -> Result<Box<dyn Sensor>, DescriptionError> {
-    use cell_types::cell::SensorKind;
-    let name = desc.name.clone();
-    let field = |field: &str, message: String| DescriptionError::Field {
-        name: name.clone(),
-        field: field.into(),
-        message,
-    };
-    if desc.kind != SensorKind::Replay {
-        return Err(DescriptionError::Unsupported {
-            name: name.clone(),
-            kind: format!("{:?}", desc.kind).to_lowercase(),
-        });
-    }
-    let source = desc
-        .source
-        .as_ref()
-        .ok_or_else(|| field("source", "a replay sensor needs a folder or file".into()))?;
-    let mut options = replay::ReplayOptions {
-        camera_frame: name.clone(),
-        ..Default::default()
-    };
-    options.intrinsics = match (&desc.intrinsics, &desc.intrinsics_file) {
-        (Some(k), _) => Some(k.clone()),
-        (None, Some(f)) => {
-            let path = base_dir.join(f);
-            let text = std::fs::read_to_string(&path)
-                .map_err(|e| field("intrinsics_file", format!("{}: {e}", path.display())))?;
-            Some(serde_json::from_str(&text).map_err(|e| {
-                field(
-                    "intrinsics_file",
-                    format!("{}: invalid intrinsics: {e}", path.display()),
-                )
-            })?)
-        }
-        (None, None) => None,
-    };
-    for (key, value) in desc.settings.iter().flatten() {
-        let f = format!("settings.{key}");
-        let bool_of = |v: &toml::Value| {
-            v.as_bool()
-                .ok_or_else(|| field(&f, format!("must be true or false, got {v}")))
-        };
-        match key.as_str() {
-            "loop" => options.looping = bool_of(value)?,
-            "realtime" => options.realtime = bool_of(value)?,
-            "depth_scale" => {
-                options.depth_scale = value
-                    .as_float()
-                    .or_else(|| value.as_integer().map(|i| i as f64))
-                    .filter(|v| v.is_finite() && *v > 0.0)
-                    .ok_or_else(|| {
-                        field(
-                            &f,
-                            format!("must be a positive number of metres per unit, got {value}"),
-                        )
-                    })?
-            }
-            "camera_frame" => {
-                options.camera_frame = value
-                    .as_str()
-                    .filter(|s| !s.is_empty())
-                    .ok_or_else(|| field(&f, format!("must be a frame name, got {value}")))?
-                    .to_string()
-            }
-            _ => return Err(field(
-                &f,
-                "unknown setting for a replay sensor (loop, realtime, depth_scale, camera_frame)"
-                    .into(),
-            )),
-        }
-    }
-    let sensor = replay::ReplaySensor::open(name.clone(), base_dir.join(source), options).map_err(
-        |source| DescriptionError::Replay {
-            name: name.clone(),
-            source,
-        },
-    )?;
-    Ok(Box::new(sensor))
 }
 
 #[cfg(test)]

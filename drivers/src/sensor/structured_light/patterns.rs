@@ -158,6 +158,25 @@ impl PatternSequence {
         }
         img
     }
+
+    /// Writes every frame's projector image as an 8-bit greyscale PNG `pattern_NNN.png`
+    /// (`NNN` = sequence index) into `dir`: the files an integrator loads into the projector's
+    /// pattern memory, frame `i` at slot `first_pattern + i`.
+    pub fn write_projector_images(&self, dir: &std::path::Path) -> Result<(), String> {
+        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+        for i in 0..self.len() {
+            let path = dir.join(format!("pattern_{i:03}.png"));
+            image::save_buffer(
+                &path,
+                &self.projector_image(i),
+                self.width,
+                self.height,
+                image::ExtendedColorType::L8,
+            )
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+        }
+        Ok(())
+    }
 }
 
 /// Inverse of the reflected binary code.
