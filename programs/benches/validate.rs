@@ -1,6 +1,7 @@
 //! Full validation of a 1000-waypoint spray program on the UR5e in the demo cell: Cartesian
 //! interpolation (1 mm / 0.5°), IK per sample, discrete and continuous collision checks
 //! against the cell, the located door and the robot itself. Target: ≤ 200 ms on 2 cores.
+//! Measured twice: without blends, and with 5 mm blends (arcs at the turns between passes).
 //!
 //! `cargo bench -p programs --bench validate`
 
@@ -15,8 +16,9 @@ use programs::program::{Frame, Move, MoveKind, Program, Step, Target};
 use programs::validate::{cell_scene, check_program, CellSceneOptions, CheckOptions};
 use std::path::Path;
 
-/// 20 passes of 50 waypoints 1 cm apart, 12 cm above the door, the gun pointing down.
-fn spray_program() -> Program {
+/// 20 passes of 50 waypoints 1 cm apart, 12 cm above the door, the gun pointing down; every
+/// waypoint with blend radius `blend` (the turns between passes become arcs).
+fn spray_program(blend: f64) -> Program {
     let down = UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI);
     let mv = |kind, target, speed| {
         Step::Move(Move {
@@ -24,7 +26,7 @@ fn spray_program() -> Program {
             target,
             speed,
             acceleration: None,
-            blend: 0.0,
+            blend,
             time: None,
         })
     };
@@ -74,21 +76,28 @@ fn bench(c: &mut Criterion) {
         },
     )
     .unwrap();
-    let program = spray_program();
     let options = CheckOptions::default();
-    let report = check_program(&program, &scene, &arm, &tcp, None, &options).unwrap();
-    assert!(report.pass, "{}", report.text());
-    eprintln!(
-        "{} samples, min clearance {:.1} mm, {} threads",
-        report.samples,
-        report.min_clearance_m * 1e3,
-        rayon::current_num_threads()
-    );
     let mut g = c.benchmark_group("validate");
     g.sample_size(10);
-    g.bench_function("spray_1000_waypoints_ur5e", |b| {
-        b.iter(|| check_program(&program, &scene, &arm, &tcp, None, &options).unwrap())
-    });
+    // Without blends (as in the first measurement) and with 5 mm blends at every waypoint (the
+    // 38 turns between passes become arcs; the straight waypoints are passed without a stop).
+    for (name, blend) in [
+        ("spray_1000_waypoints_ur5e", 0.0),
+        ("spray_1000_waypoints_ur5e_blend_5mm", 0.005),
+    ] {
+        let program = spray_program(blend);
+        let report = check_program(&program, &scene, &arm, &tcp, None, &options).unwrap();
+        assert!(report.pass, "{}", report.text());
+        eprintln!(
+            "{name}: {} samples, min clearance {:.1} mm, {} threads",
+            report.samples,
+            report.min_clearance_m * 1e3,
+            rayon::current_num_threads()
+        );
+        g.bench_function(name, |b| {
+            b.iter(|| check_program(&program, &scene, &arm, &tcp, None, &options).unwrap())
+        });
+    }
     g.finish();
 }
 

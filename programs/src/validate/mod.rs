@@ -274,6 +274,7 @@ pub fn validate(
             pairs: scene.model.checked_pairs(),
             cap: options.clearance_cap,
         },
+        events: Vec::new(),
         seconds: start.elapsed().as_secs_f64(),
     }
 }
@@ -315,6 +316,7 @@ pub fn check_program(
         .iter()
         .any(|v| matches!(v.problem, Problem::Unreachable | Problem::BranchFlip));
     let mut extra = Vec::new();
+    let mut events = Vec::new();
     let mut times = None;
     let mut duration = None;
     if let (Some((limits, topts)), true) = (&options.timing, reachable && plan.samples.len() > 1) {
@@ -331,6 +333,7 @@ pub fn check_program(
                 ));
                 duration = Some(tp.timed.duration);
                 times = Some(tp.sample_times);
+                events = tp.events;
             }
             Err(e) => extra.push(Violation {
                 step: plan.samples.last().map_or(0, |s| s.step),
@@ -350,6 +353,7 @@ pub fn check_program(
         extra,
         &options.validate,
     );
+    report.events = events;
     report.seconds = start.elapsed().as_secs_f64();
     Ok(report)
 }

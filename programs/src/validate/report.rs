@@ -108,6 +108,9 @@ pub struct Report {
     pub violations: Vec<Violation>,
     pub min_clearance_m: f64,
     pub clearance: ClearanceProfile,
+    /// The program's I/O actions and dwells at their times along the timed path (empty when
+    /// the path was not timed), in time order: what execution fires at which servo sample.
+    pub events: Vec<crate::plan::TimedEvent>,
     /// Seconds spent (interpolation and IK, collision).
     pub seconds: f64,
 }
@@ -134,6 +137,18 @@ impl Report {
                 ""
             }
         );
+        for e in &self.events {
+            let what = match e.kind {
+                crate::plan::EventKind::SetDigitalOut { pin, value } => {
+                    format!("digital out {pin} = {}", if value { "on" } else { "off" })
+                }
+                crate::plan::EventKind::Dwell { seconds } => format!("dwell {seconds} s"),
+            };
+            s += &format!(
+                "t = {:.3} s (servo sample {}, step {}): {what}\n",
+                e.time, e.tick, e.step
+            );
+        }
         if let Some(v) = &self.first_violation {
             s += &format!("first violation: {}\n", describe(v));
         }
