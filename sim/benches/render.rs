@@ -4,12 +4,20 @@
 //! The camera looks down at the parts cart from 0.65 m, so most rays hit parts, the cart or the
 //! table and every valid pixel also casts its shadow ray to the projector: the expensive case.
 //! `frame` is what a `SimSensorDevice` capture costs (pixel rays are computed once per
-//! device); `frame_with_rays` adds inverting the lens distortion for every pixel.
+//! device); `frame_with_rays` adds inverting the lens distortion for every pixel;
+//! `scene_and_frame` adds snapshotting the world into a ray-casting scene, as every capture does.
+//!
+//! Every run prints a digest of the whole capture (every output buffer, bit for bit), so a
+//! change to the renderer can be shown to leave the output identical.
+//!
+//! `RENDER_BENCH_ONCE=1` renders one frame, prints the digest and exits without criterion: the
+//! mode for counting instructions (`valgrind --tool=callgrind`), which unlike wall time is
+//! meaningful on a loaded machine.
 
 use cell_types::cell::CellDescription;
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{criterion_group, Criterion};
 use nalgebra::{Isometry3, Point3, Vector3};
-use sim::sensors::{pixel_rays, render_with_rays, Model, StructuredLight};
+use sim::sensors::{pixel_rays, render_with_rays, Capture, Model, StructuredLight};
 use sim::world::World;
 use std::path::Path;
 use std::time::Duration;
@@ -23,6 +31,30 @@ fn setup() -> (World, Isometry3<f64>) {
     let target = Point3::new(0.72, 0.0, -0.05);
     let t_base_camera = Isometry3::face_towards(&eye, &target, &Vector3::new(-1.0, 0.0, 0.0));
     (world, t_base_camera)
+}
+
+/// FNV-1a over every output buffer of a capture, bit for bit.
+fn digest(c: &Capture) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            h = (h ^ b as u64).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    };
+    for p in &c.cloud.points {
+        p.iter().for_each(|v| eat(&v.to_bits().to_le_bytes()));
+    }
+    for n in c.cloud.normals.iter().flatten() {
+        n.iter().for_each(|v| eat(&v.to_bits().to_le_bytes()));
+    }
+    for v in c.depth.iter().chain(&c.true_depth) {
+        eat(&v.to_bits().to_le_bytes());
+    }
+    eat(&c.intensity);
+    for l in &c.labels {
+        eat(&l.to_le_bytes());
+    }
+    h
 }
 
 fn bench(c: &mut Criterion) {
@@ -40,10 +72,14 @@ fn bench(c: &mut Criterion) {
     let probe = render_with_rays(&scene, &t_base_camera, &k, w, h, &rays, &model, 1);
     let valid = probe.depth.iter().filter(|z| z.is_finite()).count();
     eprintln!(
-        "render bench: {w}x{h}, {} rayon threads, {valid} valid pixels ({:.0} %)",
+        "render bench: {w}x{h}, {} rayon threads, {valid} valid pixels ({:.0} %), capture digest {:016x}",
         rayon::current_num_threads(),
-        100.0 * valid as f64 / (w * h) as f64
+        100.0 * valid as f64 / (w * h) as f64,
+        digest(&probe)
     );
+    if std::env::var_os("RENDER_BENCH_ONCE").is_some() {
+        return;
+    }
     let mut g = c.benchmark_group("render");
     g.sample_size(10);
     g.measurement_time(Duration::from_secs(8));
@@ -56,8 +92,20 @@ fn bench(c: &mut Criterion) {
             render_with_rays(&scene, &t_base_camera, &k, w, h, &rays, &model, 1)
         })
     });
+    g.bench_function("structured_light_1280x1024_scene_and_frame", |b| {
+        b.iter(|| {
+            let scene = world.scene();
+            render_with_rays(&scene, &t_base_camera, &k, w, h, &rays, &model, 1)
+        })
+    });
     g.finish();
 }
 
 criterion_group!(benches, bench);
-criterion_main!(benches);
+
+fn main() {
+    benches();
+    if std::env::var_os("RENDER_BENCH_ONCE").is_none() {
+        Criterion::default().configure_from_args().final_summary();
+    }
+}

@@ -390,21 +390,41 @@ pub struct SceneHit {
 struct Placed {
     to_local: Isometry3<f32>,
     to_scene: Isometry3<f32>,
-    lo: V3,
-    hi: V3,
+    /// The mesh's box, posed: the instance's box in the scene frame.
+    bb: Aabb,
+}
+
+/// A node of the top-level hierarchy over the instances' scene-frame boxes.
+#[derive(Clone, Copy, Debug)]
+struct TopNode {
+    bb: Aabb,
+    /// Leaf: the instance's index; inner: index of the left child (right = left + 1).
+    index: u32,
+    leaf: bool,
 }
 
 /// Posed instances, ready for ray casting (frame: `scene`, usually the robot base).
+///
+/// Rays first traverse a hierarchy over the instances' boxes, nearest box first, and enter an
+/// instance's own mesh hierarchy only when its box lies in front of the nearest hit so far: a
+/// ray over the cell visits a few of its instances, not all of them. The nearest hit is the one
+/// testing every instance in order would find, ties going to the lowest instance index, so the
+/// traversal order never changes a capture.
 pub struct Scene {
     pub instances: Vec<Instance>,
     /// Label names; label 0 is `none` (no hit).
     pub labels: Vec<String>,
     placed: Vec<Placed>,
+    top: Vec<TopNode>,
 }
+
+/// Depth of the traversal stacks; a hierarchy deeper than this (never built: instance and
+/// triangle counts would have to exceed 2^32) would skip subtrees rather than overflow.
+const STACK: usize = 64;
 
 impl Scene {
     pub fn new(instances: Vec<Instance>, labels: Vec<String>) -> Scene {
-        let placed = instances
+        let placed: Vec<Placed> = instances
             .iter()
             .map(|inst| {
                 let to_scene: Isometry3<f32> = inst.pose.cast();
@@ -421,31 +441,236 @@ impl Scene {
                 Placed {
                     to_local: to_scene.inverse(),
                     to_scene,
-                    lo: bb.lo,
-                    hi: bb.hi,
+                    bb,
                 }
             })
             .collect();
+        let top = build_top(&placed);
         Scene {
             instances,
             labels,
             placed,
+            top,
         }
     }
 
     /// Nearest hit of the ray `o + t·d` (scene frame, d unit) with `t < tmax`.
     pub fn cast(&self, o: &V3, d: &V3, tmax: f32) -> Option<SceneHit> {
         let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
-        let mut best: Option<SceneHit> = None;
+        let root = self.top.first()?;
+        let t_root = root.bb.hit(o, &inv_d, tmax)?;
+        // (instance, hit, ray origin and direction in the instance frame)
+        let mut best: Option<(usize, Hit, V3, V3)> = None;
         let mut tbest = tmax;
-        for (i, (inst, pl)) in self.instances.iter().zip(&self.placed).enumerate() {
-            if (Aabb {
-                lo: pl.lo,
-                hi: pl.hi,
-            })
-            .hit(o, &inv_d, tbest)
-            .is_none()
-            {
+        // An instance with a lower index than the best one so far wins a tie: it may still
+        // improve on a hit at exactly `tbest`, so it is searched up to just past it.
+        let limit = |i: usize, tbest: f32, best: &Option<(usize, Hit, V3, V3)>| match best {
+            Some((b, ..)) if i < *b => tbest.next_up(),
+            _ => tbest,
+        };
+        let mut stack = [(0u32, 0f32); STACK];
+        stack[0] = (0, t_root);
+        let mut sp = 1;
+        while sp > 0 {
+            sp -= 1;
+            let (ni, t_entry) = stack[sp];
+            if t_entry > tbest {
+                continue;
+            }
+            let node = &self.top[ni as usize];
+            if node.leaf {
+                let i = node.index as usize;
+                let lim = limit(i, tbest, &best);
+                if t_entry >= lim {
+                    continue;
+                }
+                let pl = &self.placed[i];
+                let lo = (pl.to_local * Point3::from(*o)).coords;
+                let ld = pl.to_local.rotation * d;
+                if let Some(h) = self.instances[i].mesh.cast(&lo, &ld, lim) {
+                    tbest = h.t;
+                    best = Some((i, h, lo, ld));
+                }
+                continue;
+            }
+            // Children are tested against the loosest limit any instance could still use.
+            let lim = tbest.next_up();
+            let (l, r) = (node.index, node.index + 1);
+            let tl = self.top[l as usize].bb.hit(o, &inv_d, lim);
+            let tr = self.top[r as usize].bb.hit(o, &inv_d, lim);
+            push_near_first(&mut stack, &mut sp, (l, tl), (r, tr));
+        }
+        let (i, h, lo, ld) = best?;
+        Some(SceneHit {
+            t: h.t,
+            instance: i,
+            normal: self.placed[i].to_scene.rotation * V3::from(h.normal),
+            local: Point3::from(lo + ld * h.t),
+        })
+    }
+
+    /// Whether anything lies on the segment from `a` to `b` (ends excluded by `eps`).
+    pub fn occluded(&self, a: &V3, b: &V3, eps: f32) -> bool {
+        let d = b - a;
+        let len = d.norm();
+        if len <= 2.0 * eps {
+            return false;
+        }
+        let d = d / len;
+        let o = a + d * eps;
+        let tmax = len - 2.0 * eps;
+        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        let Some(root) = self.top.first() else {
+            return false;
+        };
+        let Some(t_root) = root.bb.hit(&o, &inv_d, tmax) else {
+            return false;
+        };
+        let mut stack = [(0u32, 0f32); STACK];
+        stack[0] = (0, t_root);
+        let mut sp = 1;
+        while sp > 0 {
+            sp -= 1;
+            let node = &self.top[stack[sp].0 as usize];
+            if node.leaf {
+                let (inst, pl) = (
+                    &self.instances[node.index as usize],
+                    &self.placed[node.index as usize],
+                );
+                if inst.mesh.any_hit(
+                    &(pl.to_local * Point3::from(o)).coords,
+                    &(pl.to_local.rotation * d),
+                    tmax,
+                ) {
+                    return true;
+                }
+                continue;
+            }
+            let (l, r) = (node.index, node.index + 1);
+            let tl = self.top[l as usize].bb.hit(&o, &inv_d, tmax);
+            let tr = self.top[r as usize].bb.hit(&o, &inv_d, tmax);
+            push_near_first(&mut stack, &mut sp, (l, tl), (r, tr));
+        }
+        false
+    }
+}
+
+/// Pushes the children a ray enters so that the nearer one is popped first.
+#[inline]
+fn push_near_first(
+    stack: &mut [(u32, f32); STACK],
+    sp: &mut usize,
+    (l, tl): (u32, Option<f32>),
+    (r, tr): (u32, Option<f32>),
+) {
+    match (tl, tr) {
+        (Some(a), Some(b)) => {
+            let (near, far) = if a <= b {
+                ((l, a), (r, b))
+            } else {
+                ((r, b), (l, a))
+            };
+            if *sp + 2 <= STACK {
+                stack[*sp] = far;
+                stack[*sp + 1] = near;
+                *sp += 2;
+            }
+        }
+        (Some(a), None) if *sp < STACK => {
+            stack[*sp] = (l, a);
+            *sp += 1;
+        }
+        (None, Some(b)) if *sp < STACK => {
+            stack[*sp] = (r, b);
+            *sp += 1;
+        }
+        _ => {}
+    }
+}
+
+/// Top-level hierarchy, one instance per leaf, split by the surface-area heuristic over a full
+/// sweep of the box centres (a scene has tens of instances, so the exact sweep costs nothing).
+fn build_top(placed: &[Placed]) -> Vec<TopNode> {
+    if placed.is_empty() {
+        return Vec::new();
+    }
+    let centre = |i: u32| {
+        let bb = &placed[i as usize].bb;
+        (bb.lo + bb.hi) / 2.0
+    };
+    let bounds = |ids: &[u32]| {
+        let mut bb = Aabb::empty();
+        for &i in ids {
+            bb.merge(&placed[i as usize].bb);
+        }
+        bb
+    };
+    let mut order: Vec<u32> = (0..placed.len() as u32).collect();
+    let mut nodes = vec![TopNode {
+        bb: bounds(&order),
+        index: 0,
+        leaf: false,
+    }];
+    // (node, first, count) still to split
+    let mut work = vec![(0usize, 0usize, order.len())];
+    while let Some((ni, first, count)) = work.pop() {
+        if count == 1 {
+            nodes[ni].leaf = true;
+            nodes[ni].index = order[first];
+            continue;
+        }
+        let mut best: Option<(f32, usize, usize)> = None; // (cost, axis, split)
+        for axis in 0..3 {
+            let slice = &mut order[first..first + count];
+            slice.sort_by(|&a, &b| centre(a)[axis].total_cmp(&centre(b)[axis]).then(a.cmp(&b)));
+            let mut right = vec![0f32; count];
+            let mut acc = Aabb::empty();
+            for k in (1..count).rev() {
+                acc.merge(&placed[slice[k] as usize].bb);
+                right[k] = acc.area() * (count - k) as f32;
+            }
+            let mut left = Aabb::empty();
+            for k in 1..count {
+                left.merge(&placed[slice[k - 1] as usize].bb);
+                let cost = left.area() * k as f32 + right[k];
+                if best.is_none_or(|b| cost < b.0) {
+                    best = Some((cost, axis, k));
+                }
+            }
+        }
+        let (_, axis, split) = best.expect("count ≥ 2 gives a split");
+        let slice = &mut order[first..first + count];
+        slice.sort_by(|&a, &b| centre(a)[axis].total_cmp(&centre(b)[axis]).then(a.cmp(&b)));
+        let left = nodes.len();
+        for (f, c) in [(first, split), (first + split, count - split)] {
+            nodes.push(TopNode {
+                bb: bounds(&order[f..f + c]),
+                index: 0,
+                leaf: false,
+            });
+            work.push((nodes.len() - 1, f, c));
+        }
+        nodes[ni].index = left as u32;
+    }
+    nodes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cube() -> TriMesh {
+        TriMesh::cuboid([0.0; 3], [1.0; 3])
+    }
+
+    /// The nearest hit as testing every instance in index order finds it (the renderer before
+    /// the top-level hierarchy): the reference the hierarchy must reproduce bit for bit.
+    fn cast_every_instance(scene: &Scene, o: &V3, d: &V3, tmax: f32) -> Option<SceneHit> {
+        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
+        let mut best = None;
+        let mut tbest = tmax;
+        for (i, (inst, pl)) in scene.instances.iter().zip(&scene.placed).enumerate() {
+            if pl.bb.hit(o, &inv_d, tbest).is_none() {
                 continue;
             }
             let lo = (pl.to_local * Point3::from(*o)).coords;
@@ -463,8 +688,7 @@ impl Scene {
         best
     }
 
-    /// Whether anything lies on the segment from `a` to `b` (ends excluded by `eps`).
-    pub fn occluded(&self, a: &V3, b: &V3, eps: f32) -> bool {
+    fn occluded_every_instance(scene: &Scene, a: &V3, b: &V3, eps: f32) -> bool {
         let d = b - a;
         let len = d.norm();
         if len <= 2.0 * eps {
@@ -473,29 +697,108 @@ impl Scene {
         let d = d / len;
         let o = a + d * eps;
         let tmax = len - 2.0 * eps;
-        let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
-        self.instances.iter().zip(&self.placed).any(|(inst, pl)| {
-            (Aabb {
-                lo: pl.lo,
-                hi: pl.hi,
-            })
-            .hit(&o, &inv_d, tmax)
-            .is_some()
-                && inst.mesh.any_hit(
-                    &(pl.to_local * Point3::from(o)).coords,
-                    &(pl.to_local.rotation * d),
-                    tmax,
-                )
+        scene.instances.iter().zip(&scene.placed).any(|(inst, pl)| {
+            inst.mesh.any_hit(
+                &(pl.to_local * Point3::from(o)).coords,
+                &(pl.to_local.rotation * d),
+                tmax,
+            )
         })
     }
-}
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+    #[test]
+    fn top_level_hierarchy_finds_what_testing_every_instance_finds() {
+        use cell_types::cell::CellDescription;
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
+        let desc = CellDescription::load(&path).unwrap();
+        let world = crate::world::World::new(&desc, Some(1)).unwrap();
+        let scene = world.scene();
+        assert!(scene.instances.len() > 10, "{}", scene.instances.len());
+        // The render benchmark's view (down at the cart, robot in view) and one from the side
+        // across the whole cell, so that rays cross many overlapping instance boxes.
+        let views = [
+            (Point3::new(0.72, 0.0, 0.60), Point3::new(0.72, 0.0, -0.05)),
+            (Point3::new(-0.6, -1.2, 0.9), Point3::new(0.6, 0.3, 0.0)),
+        ];
+        let mut hits = 0;
+        let mut occluded = 0;
+        for (eye, target) in views {
+            let t = Isometry3::face_towards(&eye, &target, &Vector3::new(-1.0, 0.0, 0.0));
+            let t: Isometry3<f32> = t.cast();
+            let o = t.translation.vector;
+            let emitter = (t * Point3::new(0.12, 0.0, 0.0)).coords;
+            for v in (0..1024).step_by(5) {
+                for u in (0..1280).step_by(5) {
+                    let dc = V3::new(
+                        (u as f32 - 640.0) / 1100.0,
+                        (v as f32 - 512.0) / 1100.0,
+                        1.0,
+                    );
+                    let d = t.rotation * dc.normalize();
+                    let got = scene.cast(&o, &d, 3.0);
+                    let want = cast_every_instance(&scene, &o, &d, 3.0);
+                    match (got, want) {
+                        (Some(g), Some(w)) => {
+                            hits += 1;
+                            assert_eq!(g.t.to_bits(), w.t.to_bits());
+                            assert_eq!(g.instance, w.instance);
+                            assert_eq!(g.normal.map(f32::to_bits), w.normal.map(f32::to_bits));
+                            assert_eq!(
+                                g.local.coords.map(f32::to_bits),
+                                w.local.coords.map(f32::to_bits)
+                            );
+                            let p = o + d * g.t;
+                            let s = scene.occluded(&p, &emitter, 1e-4);
+                            assert_eq!(s, occluded_every_instance(&scene, &p, &emitter, 1e-4));
+                            occluded += s as usize;
+                        }
+                        (None, None) => {}
+                        (g, w) => panic!("pixel ({u}, {v}): {g:?} vs {w:?}"),
+                    }
+                }
+            }
+        }
+        // Both views see mostly geometry, some of it in the projector's shadow.
+        assert!(hits > 60_000, "{hits}");
+        assert!(occluded > 100, "{occluded}");
+    }
 
-    fn cube() -> TriMesh {
-        TriMesh::cuboid([0.0; 3], [1.0; 3])
+    #[test]
+    fn equal_distances_go_to_the_lowest_instance_index() {
+        // Both instances are hit at exactly t = 2 (face x = 2 of a unit cube). The second mesh
+        // also holds a cube off the ray at x ∈ [1, 1.1], so its box is entered first (t = 1) and
+        // the hierarchy finds its hit first: instance 0 must still win the tie, whichever of
+        // the two it is.
+        let a = Arc::new(MeshBvh::new(&cube()));
+        let mut two = cube();
+        let off = TriMesh::cuboid([-1.0, 3.0, 0.0], [-0.9, 4.0, 1.0]);
+        let n = two.vertices.len() as u32;
+        two.vertices.extend(off.vertices);
+        two.triangles
+            .extend(off.triangles.iter().map(|t| t.map(|i| i + n)));
+        let b = Arc::new(MeshBvh::new(&two));
+        let inst = |mesh: &Arc<MeshBvh>, label| Instance {
+            mesh: mesh.clone(),
+            pose: Isometry3::translation(2.0, 0.0, 0.0),
+            label,
+            material: Material::default(),
+            checker: None,
+        };
+        let labels = || vec!["none".into(), "a".into(), "b".into()];
+        let o = V3::new(0.0, 0.5, 0.5);
+        for swap in [false, true] {
+            let mut v = vec![inst(&a, 1), inst(&b, 2)];
+            if swap {
+                v.reverse();
+            }
+            let scene = Scene::new(v, labels());
+            let h = scene.cast(&o, &V3::x(), 100.0).unwrap();
+            assert_eq!(h.t, 2.0);
+            assert_eq!(h.instance, 0, "swap {swap}");
+            let w = cast_every_instance(&scene, &o, &V3::x(), 100.0).unwrap();
+            assert_eq!((w.t, w.instance), (h.t, h.instance));
+        }
     }
 
     #[test]

@@ -12,7 +12,7 @@ pub use bvh::{Checker, Instance, Material, MeshBvh, Scene};
 pub use device::{RobotSample, RobotStateSource, SimSensorDevice};
 
 use cell_types::{Intrinsics, PointCloud};
-use nalgebra::{Isometry3, Point3, Vector3};
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 type V3 = Vector3<f32>;
@@ -213,6 +213,7 @@ pub fn render(
     render_with_rays(scene, t_scene_camera, k, width, height, &rays, model, seed)
 }
 
+/// What one pixel sees, before the sensor model.
 struct Px {
     p: [f32; 3],
     n: [f32; 3],
@@ -235,107 +236,60 @@ pub fn render_with_rays(
 ) -> Capture {
     let (w, h) = (width as usize, height as usize);
     let t_sc: Isometry3<f32> = t_scene_camera.cast();
-    let origin = t_sc.translation.vector;
     let (baseline, max_range) = match model {
         Model::Ideal => (0.0, 100.0),
         Model::StructuredLight(s) => (s.baseline, s.max_range),
         Model::Realsense(r) => (r.baseline, r.max_range),
     };
-    let emitter = (t_sc * Point3::new(baseline as f32, 0.0, 0.0)).coords;
-    let nan = f32::NAN;
-    let fpix = (k.fx + k.fy) / 2.0;
-    let px: Vec<Px> = (0..w * h)
-        .into_par_iter()
-        .map(|i| {
-            let none = Px {
-                p: [nan; 3],
-                n: [nan; 3],
-                z_true: nan,
-                intensity: 0,
-                label: 0,
-            };
-            let dc = rays[i];
-            let d = t_sc.rotation * dc;
-            let Some(hit) = scene.cast(&origin, &d, max_range as f32 * 1.5) else {
-                return none;
-            };
-            let inst = &scene.instances[hit.instance];
-            let pc = dc * hit.t; // camera frame
-            let ps = origin + d * hit.t;
-            let n_s = hit.normal;
-            let cos_view = (-d).dot(&n_s).max(0.0);
-            // Lighting from the emitter (the camera for the ideal model).
-            let light = if baseline != 0.0 { emitter } else { origin };
-            let to_light = (light - ps).normalize();
-            let cos_light = to_light.dot(&n_s).max(0.0);
-            let mut albedo = inst.material.albedo as f64;
-            if let Some(c) = &inst.checker {
-                if hit.local.z.abs() < 1e-4 {
-                    // Pixel footprint on the board from the view distance and the slant.
-                    let foot = hit.t as f64 / fpix;
-                    let slant = 1.0 / (cos_view as f64).max(0.2);
-                    albedo = checker_albedo(
-                        c,
-                        hit.local.x as f64,
-                        hit.local.y as f64,
-                        foot * slant,
-                        foot * slant,
-                    );
+    let cam = PixelCaster {
+        scene,
+        rot_sc: t_sc.rotation,
+        rot_cs: t_sc.rotation.inverse(),
+        origin: t_sc.translation.vector,
+        emitter: (t_sc * Point3::new(baseline as f32, 0.0, 0.0)).coords,
+        baseline,
+        tmax: max_range as f32 * 1.5,
+        fpix: (k.fx + k.fy) / 2.0,
+        model,
+        seed,
+    };
+    let n = w * h;
+    // Every buffer is written in place, row by row, by the thread that renders the row: no
+    // per-pixel intermediate, and the zeroed pages are first touched in parallel.
+    let mut points = vec![[0f32; 3]; n];
+    let mut normals = vec![[0f32; 3]; n];
+    let mut depth = vec![0f32; n];
+    let mut true_depth = vec![0f32; n];
+    let mut intensity = vec![0u8; n];
+    let mut labels = vec![0u16; n];
+    if w > 0 {
+        (
+            points.par_chunks_mut(w),
+            normals.par_chunks_mut(w),
+            depth.par_chunks_mut(w),
+            true_depth.par_chunks_mut(w),
+            intensity.par_chunks_mut(w),
+            labels.par_chunks_mut(w),
+        )
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(y, (p, nr, z, zt, it, lb))| {
+                for x in 0..p.len() {
+                    let i = y * w + x;
+                    let px = cam.pixel(i, &rays[i]);
+                    p[x] = px.p;
+                    nr[x] = px.n;
+                    z[x] = px.p[2];
+                    zt[x] = px.z_true;
+                    it[x] = px.intensity;
+                    lb[x] = px.label;
                 }
-            }
-            let intensity =
-                (255.0 * (0.08 + 0.92 * albedo * cos_light as f64)).clamp(0.0, 255.0) as u8;
-            let n_c = t_sc.rotation.inverse() * n_s;
-            let mut out = Px {
-                p: pc.into(),
-                n: n_c.into(),
-                z_true: pc.z,
-                intensity,
-                label: inst.label,
-            };
-            let z = pc.z as f64;
-            let key = i as u64;
-            let valid = match model {
-                Model::Ideal => true,
-                Model::StructuredLight(s) => {
-                    let shadow = scene.occluded(&ps, &emitter, 1e-4);
-                    let steep = (cos_view as f64) < s.max_incidence.cos()
-                        || (cos_light as f64) < s.max_incidence.cos();
-                    let mirror = inst.material.specular && {
-                        let r = n_s * (2.0 * n_s.dot(&to_light)) - to_light;
-                        (r.dot(&(-d)) as f64) > s.specular_cone.cos()
-                    };
-                    let ok = !shadow && !steep && !mirror && z >= s.min_range && z <= s.max_range;
-                    if ok {
-                        let sigma = s.noise_a + s.noise_b * z * z;
-                        let zn = z + sigma * gauss(seed, key);
-                        out.p = (dc * (zn as f32 / dc.z)).into();
-                    }
-                    ok
-                }
-                Model::Realsense(r) => {
-                    let occluded = scene.occluded(&ps, &emitter, 1e-4);
-                    let ok = !occluded && z >= r.min_range && z <= r.max_range;
-                    if ok {
-                        let zn = z + r.depth_rms(z, fpix) * gauss(seed, key);
-                        out.p = (dc * (zn as f32 / dc.z)).into();
-                    }
-                    ok
-                }
-            };
-            if !valid {
-                out.p = [nan; 3];
-                out.n = [nan; 3];
-            }
-            out
-        })
-        .collect();
-    let mut points: Vec<[f32; 3]> = px.iter().map(|p| p.p).collect();
-    let mut normals: Vec<[f32; 3]> = px.iter().map(|p| p.n).collect();
+            });
+    }
     if let Model::Realsense(r) = model {
         // Edge holes: drop pixels next to a depth jump (on both sides).
-        let zt: Vec<f32> = px.iter().map(|p| p.z_true).collect();
-        let edge: Vec<bool> = (0..w * h)
+        let zt = &true_depth;
+        let edge: Vec<bool> = (0..n)
             .into_par_iter()
             .map(|i| {
                 let (x, y) = (i % w, i / w);
@@ -353,14 +307,15 @@ pub fn render_with_rays(
                 })
             })
             .collect();
-        for i in 0..w * h {
+        let nan = f32::NAN;
+        for i in 0..n {
             if edge[i] {
                 points[i] = [nan; 3];
                 normals[i] = [nan; 3];
+                depth[i] = nan;
             }
         }
     }
-    let depth = points.iter().map(|p| p[2]).collect();
     Capture {
         width,
         height,
@@ -378,10 +333,125 @@ pub fn render_with_rays(
             frame: "camera".into(),
         },
         depth,
-        true_depth: px.iter().map(|p| p.z_true).collect(),
-        intensity: px.iter().map(|p| p.intensity).collect(),
-        labels: px.iter().map(|p| p.label).collect(),
+        true_depth,
+        intensity,
+        labels,
         label_names: scene.labels.clone(),
+    }
+}
+
+/// Everything a pixel's ray needs that is the same for the whole frame.
+struct PixelCaster<'a> {
+    scene: &'a Scene,
+    /// Rotation of `T_scene_camera` and its inverse.
+    rot_sc: UnitQuaternion<f32>,
+    rot_cs: UnitQuaternion<f32>,
+    /// Camera centre and emitter (projector / right imager) in the scene frame.
+    origin: V3,
+    emitter: V3,
+    baseline: f64,
+    tmax: f32,
+    /// Mean focal length (pixels).
+    fpix: f64,
+    model: &'a Model,
+    seed: u64,
+}
+
+impl PixelCaster<'_> {
+    /// Pixel `i` through the camera-frame unit ray `dc`.
+    #[inline]
+    fn pixel(&self, i: usize, dc: &V3) -> Px {
+        let nan = f32::NAN;
+        let none = Px {
+            p: [nan; 3],
+            n: [nan; 3],
+            z_true: nan,
+            intensity: 0,
+            label: 0,
+        };
+        let (scene, origin, emitter) = (self.scene, self.origin, self.emitter);
+        let dc = *dc;
+        let d = self.rot_sc * dc;
+        let Some(hit) = scene.cast(&origin, &d, self.tmax) else {
+            return none;
+        };
+        let inst = &scene.instances[hit.instance];
+        let pc = dc * hit.t; // camera frame
+        let ps = origin + d * hit.t;
+        let n_s = hit.normal;
+        let cos_view = (-d).dot(&n_s).max(0.0);
+        // Lighting from the emitter (the camera for the ideal model).
+        let light = if self.baseline != 0.0 {
+            emitter
+        } else {
+            origin
+        };
+        let to_light = (light - ps).normalize();
+        let cos_light = to_light.dot(&n_s).max(0.0);
+        let mut albedo = inst.material.albedo as f64;
+        if let Some(c) = &inst.checker {
+            if hit.local.z.abs() < 1e-4 {
+                // Pixel footprint on the board from the view distance and the slant.
+                let foot = hit.t as f64 / self.fpix;
+                let slant = 1.0 / (cos_view as f64).max(0.2);
+                albedo = checker_albedo(
+                    c,
+                    hit.local.x as f64,
+                    hit.local.y as f64,
+                    foot * slant,
+                    foot * slant,
+                );
+            }
+        }
+        let intensity = (255.0 * (0.08 + 0.92 * albedo * cos_light as f64)).clamp(0.0, 255.0) as u8;
+        let n_c = self.rot_cs * n_s;
+        let mut out = Px {
+            p: pc.into(),
+            n: n_c.into(),
+            z_true: pc.z,
+            intensity,
+            label: inst.label,
+        };
+        let z = pc.z as f64;
+        let key = i as u64;
+        let valid = match self.model {
+            Model::Ideal => true,
+            Model::StructuredLight(s) => {
+                // The cheap tests first: a steep, mirrored or out-of-range pixel needs no
+                // shadow ray.
+                let steep = (cos_view as f64) < s.max_incidence.cos()
+                    || (cos_light as f64) < s.max_incidence.cos();
+                let mirror = inst.material.specular && {
+                    let r = n_s * (2.0 * n_s.dot(&to_light)) - to_light;
+                    (r.dot(&(-d)) as f64) > s.specular_cone.cos()
+                };
+                let ok = !steep
+                    && !mirror
+                    && z >= s.min_range
+                    && z <= s.max_range
+                    && !scene.occluded(&ps, &emitter, 1e-4);
+                if ok {
+                    let sigma = s.noise_a + s.noise_b * z * z;
+                    let zn = z + sigma * gauss(self.seed, key);
+                    out.p = (dc * (zn as f32 / dc.z)).into();
+                }
+                ok
+            }
+            Model::Realsense(r) => {
+                let ok =
+                    z >= r.min_range && z <= r.max_range && !scene.occluded(&ps, &emitter, 1e-4);
+                if ok {
+                    let zn = z + r.depth_rms(z, self.fpix) * gauss(self.seed, key);
+                    out.p = (dc * (zn as f32 / dc.z)).into();
+                }
+                ok
+            }
+        };
+        if !valid {
+            out.p = [nan; 3];
+            out.n = [nan; 3];
+        }
+        out
     }
 }
 
