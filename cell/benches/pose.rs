@@ -99,9 +99,46 @@ fn main() {
         dr.to_degrees()
     );
 
-    // ---- 2. point-to-plane refinement vs Open3D ---------------------------------------------
+    // The same 1.3-MP input for Open3D's version of the pipeline (`bench/pose_vs_open3d.py`):
+    // the capture, the part model, the crop, voxel, normal k, layers and start.
     let data = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bench/data");
     std::fs::create_dir_all(&data).unwrap();
+    ply::write(
+        data.join("scene_1p3mp.ply"),
+        &cloud,
+        None,
+        ply::Format::BinaryLittleEndian,
+    )
+    .unwrap();
+    let mut model_cloud = cell_types::PointCloud::unordered(part.model.points.clone(), "part");
+    model_cloud.normals = Some(part.model.normals.clone());
+    ply::write(
+        data.join("pipeline_model.ply"),
+        &model_cloud,
+        None,
+        ply::Format::BinaryLittleEndian,
+    )
+    .unwrap();
+    let crop = scfg.crop.as_ref().unwrap();
+    let doc = serde_json::json!({
+        "truth": Pose(t_camera_part),
+        "init": Pose(init),
+        "crop": { "t_cloud_box": Pose(crop.t_cloud_box), "min": crop.min, "max": crop.max },
+        "voxel": scfg.voxel,
+        "normal_k": scfg.normal_k,
+        "layers": part.config.layers.iter().map(|l| serde_json::json!({
+            "max_distance": l.max_distance, "max_iterations": l.max_iterations
+        })).collect::<Vec<_>>(),
+        "inlier_distance": part.config.thresholds.inlier_distance,
+        "reps": reps,
+    });
+    std::fs::write(
+        data.join("pipeline.json"),
+        serde_json::to_string_pretty(&doc).unwrap(),
+    )
+    .unwrap();
+
+    // ---- 2. point-to-plane refinement vs Open3D ---------------------------------------------
     let scene = prepare_scene(
         &cloud,
         &SceneConfig {

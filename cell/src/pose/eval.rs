@@ -65,7 +65,7 @@ impl Default for EvalConfig {
 /// The result of one localization in one scene.
 #[derive(Clone, Debug, Serialize)]
 pub struct Trial {
-    /// "found", "not_found" or "ambiguous".
+    /// "found", or "not_found: REASON" / "ambiguous: REASON".
     pub status: String,
     /// Initial error (refinement only): translation (m), rotation (deg).
     pub init_translation_error: Option<f64>,
@@ -194,13 +194,15 @@ fn trial(
         None => (None, None),
     };
     let pts = &part.model.points;
-    let status = match loc.verdict {
-        Verdict::Found => "found",
-        Verdict::NotFound { .. } => "not_found",
-        Verdict::Ambiguous { .. } => "ambiguous",
+    // The verdict and, for a rejection, why: a pose within the bar that verification rejects
+    // is a threshold problem, not a registration one.
+    let status = match &loc.verdict {
+        Verdict::Found => "found".to_string(),
+        Verdict::NotFound { reason } => format!("not_found: {reason}"),
+        Verdict::Ambiguous { reason } => format!("ambiguous: {reason}"),
     };
     Ok(Trial {
-        status: status.into(),
+        status,
         init_translation_error: it,
         init_rotation_error_deg: ir,
         translation_error: dt,

@@ -104,6 +104,12 @@ pub struct Layer {
     /// point-to-plane.
     #[serde(default)]
     pub point_weight: f64,
+    /// At most this many (visible) model points take part, evenly strided. A wide layer only
+    /// has to bring the pose into the next layer's basin, which a few thousand points do as
+    /// well as all of them at a fraction of the cost; the last layer should keep every point
+    /// (`None`), since it sets the accuracy.
+    #[serde(default)]
+    pub max_points: Option<usize>,
 }
 
 impl Layer {
@@ -116,6 +122,7 @@ impl Layer {
             max_normal_angle: default_normal_angle(),
             trim: None,
             point_weight: 0.0,
+            max_points: None,
         }
     }
 }
@@ -260,6 +267,20 @@ impl Target {
             normals,
             tree,
         })
+    }
+}
+
+impl Target {
+    /// Indices of the scene points within `radius` (m) of `center`.
+    pub fn within_radius(&self, center: &Vector3<f64>, radius: f64) -> Vec<usize> {
+        self.tree
+            .within(
+                &[center.x as f32, center.y as f32, center.z as f32],
+                radius as f32,
+            )
+            .into_iter()
+            .map(|r| r.0)
+            .collect()
     }
 }
 
@@ -535,7 +556,11 @@ pub fn register(
         if layer.method != Method::PointToPoint && target.normals.is_none() {
             return Err(IcpError::MissingNormals("scene"));
         }
-        let visible = model.visible(&t, view);
+        let mut visible = model.visible(&t, view);
+        if let Some(m) = layer.max_points.filter(|&m| m > 0 && visible.len() > m) {
+            let stride = visible.len().div_ceil(m);
+            visible = visible.into_iter().step_by(stride).collect();
+        }
         let mut iterations = 0;
         let mut converged = false;
         let mut prev_rmse = f64::INFINITY;

@@ -13,11 +13,12 @@ use super::mesh::Mesh;
 use super::normals::estimate_normals;
 use super::ppf::{self, PpfModel};
 use super::sample::{sample_surface_spacing, SampleError};
-use super::verify::{decide, score_with_depth, Score, Thresholds, Verdict};
+use super::verify::{accept, decide, score_with_depth, Score, Thresholds, Verdict};
 use super::visibility::View;
 use cell_types::PointCloud;
 use nalgebra::Isometry3;
 use serde::{Deserialize, Serialize};
+use std::sync::OnceLock;
 
 #[derive(Debug, thiserror::Error)]
 pub enum LocalizeError {
@@ -154,8 +155,15 @@ pub struct Part {
     /// T_part_part transforms that leave the part unchanged.
     pub symmetries: Vec<Isometry3<f64>>,
     pub config: PartConfig,
-    /// The point-pair-feature table of `feature_model` (built when the method is PPF).
+    /// A point-pair-feature table built ahead of time. When `None` (what the constructors
+    /// leave), the table is built on the first global registration and cached in the part
+    /// ([`Part::ppf_model`]), so a part localized only from initial poses never pays for it, and
+    /// one reused over many scenes builds it once.
     pub ppf: Option<PpfModel>,
+    ppf_cache: OnceLock<PpfModel>,
+    /// The model thinned to about 1/40 of its diagonal, for the wide coarse ICP stage that
+    /// pulls a far initial pose (beyond the first layer) into the basin of the part's layers.
+    coarse: Model,
 }
 
 impl Part {
@@ -186,38 +194,66 @@ impl Part {
         let model = Model::from_cloud(cloud)?;
         let feature_model =
             Model::from_cloud(&filter::voxel_downsample(cloud, config.global.voxel))?;
-        let ppf = match config.global.method {
-            GlobalMethod::Ppf => Some(PpfModel::from_cloud(cloud, config.global.ppf_sampling)?),
-            GlobalMethod::Fpfh => None,
-        };
+        let diameter = model_diameter(&model);
+        let coarse = Model::from_cloud(&filter::voxel_downsample(
+            cloud,
+            (diameter / 40.0).max(model.spacing),
+        ))?;
         Ok(Part {
             name: name.to_string(),
             model,
             feature_model,
             symmetries,
             config,
-            ppf,
+            ppf: None,
+            ppf_cache: OnceLock::new(),
+            coarse,
         })
     }
+
+    /// The point-pair-feature table when the part's global method is PPF: the prebuilt one, or
+    /// the cached one (built here on first use, once, whichever thread asks first).
+    pub fn ppf_model(&self) -> Option<&PpfModel> {
+        if self.config.global.method != GlobalMethod::Ppf {
+            return None;
+        }
+        if let Some(p) = &self.ppf {
+            return Some(p);
+        }
+        Some(
+            self.ppf_cache
+                .get_or_init(|| PpfModel::from_model(&self.model, self.config.global.ppf_sampling)),
+        )
+    }
+
+    /// Whether the point-pair-feature table exists yet (prebuilt or built on first use).
+    pub fn ppf_built(&self) -> bool {
+        self.ppf.is_some() || self.ppf_cache.get().is_some()
+    }
+}
+
+/// Bounding-box diagonal of a model (m).
+fn model_diameter(model: &Model) -> f64 {
+    let (lo, hi) = model.points.iter().fold(
+        ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
+        |(mut lo, mut hi), p| {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+            (lo, hi)
+        },
+    );
+    (0..3)
+        .map(|k| ((hi[k] - lo[k]) as f64).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 impl Part {
     /// Bounding-box diagonal of the model (m).
     pub fn diameter(&self) -> f64 {
-        let (lo, hi) = self.model.points.iter().fold(
-            ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
-            |(mut lo, mut hi), p| {
-                for k in 0..3 {
-                    lo[k] = lo[k].min(p[k]);
-                    hi[k] = hi[k].max(p[k]);
-                }
-                (lo, hi)
-            },
-        );
-        (0..3)
-            .map(|k| ((hi[k] - lo[k]) as f64).powi(2))
-            .sum::<f64>()
-            .sqrt()
+        model_diameter(&self.model)
     }
 }
 
@@ -235,22 +271,138 @@ pub struct Localization {
 
 /// Localize `part` in `scene`, from `init` (T_scene_model) or, without one, from global
 /// registration.
+///
+/// With an initial pose the part's layers run from it first. Only when that result is not
+/// accepted (the start was outside the first layer's basin: the seed paper corrects starts up to
+/// 120 mm / 20°, beyond a 50 mm first layer) does a wide coarse stage run: point-to-point ICP on
+/// the thinned model with a correspondence distance covering the start error, from the initial
+/// pose and from the initial rotation moved onto the centroid of the scene near it; each result
+/// then goes through the part's layers and verification with the first attempt. A good initial
+/// pose therefore costs one layered ICP and never builds the point-pair-feature table.
 pub fn localize(
     part: &Part,
     scene: &PreparedScene,
     init: Option<&Isometry3<f64>>,
 ) -> Result<Localization, LocalizeError> {
-    let starts: Vec<Isometry3<f64>> = match init {
-        Some(t) => vec![*t],
-        None => global_hypotheses(part, scene)?,
+    let Some(t0) = init else {
+        let starts = global_hypotheses(part, scene)?;
+        let mut candidates = Vec::new();
+        refine_into(part, scene, &starts, None, &mut candidates)?;
+        return Ok(conclude(part, candidates, starts.len(), None));
     };
+    let mut candidates = Vec::new();
+    refine_into(part, scene, &[*t0], None, &mut candidates)?;
+    let mut hypotheses = 1;
+    let accepted = |c: &[Candidate]| {
+        let th = part.config.thresholds.clone();
+        c.iter().any(|c| accept(&c.1, &th).is_ok())
+    };
+    if !accepted(&candidates) {
+        let starts = coarse_starts(part, scene, t0);
+        hypotheses += starts.len();
+        refine_into(
+            part,
+            scene,
+            &starts,
+            Some(&coarse_layers(part)),
+            &mut candidates,
+        )?;
+    }
+    Ok(conclude(part, candidates, hypotheses, Some(t0)))
+}
+
+/// A refined pose, its verification score and its layer reports.
+type Candidate = (Isometry3<f64>, Score, Vec<LayerReport>);
+
+/// The wide stage before the part's layers for a far start: the first distance covers a
+/// 120 mm start on a small part and a third of a large one; trimmed, no normal filter (a start
+/// 20° off turns normals by as much), point-to-point (robust far from the basin).
+fn coarse_layers(part: &Part) -> Vec<Layer> {
+    let wide = (0.4 * part.diameter()).max(0.15);
+    let spacing = part.coarse.spacing;
+    vec![
+        Layer {
+            trim: Some(2.5),
+            max_normal_angle: std::f64::consts::PI,
+            ..Layer::new(wide, 60, super::icp::Method::PointToPoint)
+        },
+        Layer {
+            trim: Some(2.5),
+            max_normal_angle: 45f64.to_radians(),
+            ..Layer::new(
+                (0.1 * wide).max(4.0 * spacing),
+                40,
+                super::icp::Method::PointToPoint,
+            )
+        },
+    ]
+}
+
+/// Starts for the coarse stage: the initial pose itself, and the initial rotation with the
+/// visible model's centroid moved onto the centroid of the scene points near it.
+fn coarse_starts(part: &Part, scene: &PreparedScene, t0: &Isometry3<f64>) -> Vec<Isometry3<f64>> {
+    let mut out = vec![*t0];
+    let vis = part.coarse.visible(t0, Some(&scene.view));
+    if vis.is_empty() {
+        return out;
+    }
+    let v = |p: &[f32; 3]| nalgebra::Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+    let cm = vis
+        .iter()
+        .map(|&i| (t0 * nalgebra::Point3::from(v(&part.coarse.points[i]))).coords)
+        .sum::<nalgebra::Vector3<f64>>()
+        / vis.len() as f64;
+    let radius = 0.5 * part.diameter() + 0.15;
+    let near = scene.target.within_radius(&cm, radius);
+    if near.len() < 10 {
+        return out;
+    }
+    let cs = near
+        .iter()
+        .map(|&j| v(&scene.target.points[j]))
+        .sum::<nalgebra::Vector3<f64>>()
+        / near.len() as f64;
+    let mut t = *t0;
+    t.translation.vector += cs - cm;
+    out.push(t);
+    out
+}
+
+/// Refine each start (optionally through `pre` layers on the thinned model first) with the
+/// part's layers, score it and add it to `out`. A start that finds too few correspondences is
+/// dropped.
+fn refine_into(
+    part: &Part,
+    scene: &PreparedScene,
+    starts: &[Isometry3<f64>],
+    pre: Option<&[Layer]>,
+    out: &mut Vec<Candidate>,
+) -> Result<(), LocalizeError> {
     let conv = Convergence::default();
-    let mut candidates: Vec<(Isometry3<f64>, Score, Vec<LayerReport>)> = Vec::new();
-    for s in &starts {
+    for s in starts {
+        let mut start = *s;
+        let mut reports = Vec::new();
+        if let Some(pre) = pre {
+            match register(
+                &part.coarse,
+                &scene.target,
+                s,
+                pre,
+                &conv,
+                Some(&scene.view),
+            ) {
+                Ok(r) => {
+                    start = r.t_scene_model;
+                    reports = r.layers;
+                }
+                Err(IcpError::TooFewCorrespondences { .. }) => continue,
+                Err(e) => return Err(e.into()),
+            }
+        }
         match register(
             &part.model,
             &scene.target,
-            s,
+            &start,
             &part.config.layers,
             &conv,
             Some(&scene.view),
@@ -264,20 +416,30 @@ pub fn localize(
                     Some(&scene.view),
                     Some(&scene.depth),
                 );
-                candidates.push((r.t_scene_model, sc, r.layers));
+                reports.extend(r.layers);
+                out.push((r.t_scene_model, sc, reports));
             }
             Err(IcpError::TooFewCorrespondences { .. }) => {}
             Err(e) => return Err(e.into()),
         }
     }
+    Ok(())
+}
+
+/// Verify the candidates against the part's thresholds and pick the result.
+fn conclude(
+    part: &Part,
+    candidates: Vec<Candidate>,
+    hypotheses: usize,
+    init: Option<&Isometry3<f64>>,
+) -> Localization {
     let scored: Vec<(Isometry3<f64>, Score)> = candidates.iter().map(|c| (c.0, c.1)).collect();
     let mut th = part.config.thresholds.clone();
     if th.ambiguity_radius <= 0.0 {
         th.ambiguity_radius = part.diameter();
     }
     let (best, verdict) = decide(&scored, &part.symmetries, &th);
-    let hypotheses = starts.len();
-    Ok(match best {
+    match best {
         Some(b) => Localization {
             verdict,
             t_scene_model: candidates[b].0,
@@ -286,7 +448,7 @@ pub fn localize(
             hypotheses,
         },
         None => Localization {
-            verdict: if starts.is_empty() {
+            verdict: if hypotheses == 0 {
                 Verdict::NotFound {
                     reason: "global registration found no hypothesis".into(),
                 }
@@ -307,7 +469,7 @@ pub fn localize(
             layers: Vec::new(),
             hypotheses,
         },
-    })
+    }
 }
 
 /// Pose hypotheses from global registration (no initial pose), best first.
@@ -323,7 +485,7 @@ pub fn global_hypotheses(
         return Err(LocalizeError::EmptyScene);
     }
     let g = &part.config.global;
-    let Some(ppf_model) = part.ppf.as_ref().filter(|_| g.method == GlobalMethod::Ppf) else {
+    let Some(ppf_model) = part.ppf_model() else {
         let mut c = filter::voxel_downsample(&scene.cloud, g.voxel);
         estimate_normals(&mut c, 12, scene.view.viewpoint());
         let feat_scene = Target::from_cloud(&c)?;

@@ -211,7 +211,14 @@ impl PpfModel {
         cloud: &cell_types::PointCloud,
         relative_sampling: f64,
     ) -> Result<Self, super::icp::IcpError> {
-        let full = Model::from_cloud(cloud)?;
+        Ok(Self::from_model(
+            &Model::from_cloud(cloud)?,
+            relative_sampling,
+        ))
+    }
+
+    /// As [`PpfModel::from_cloud`], from an already loaded model (the part's dense ICP model).
+    pub fn from_model(full: &Model, relative_sampling: f64) -> Self {
         let diameter = bbox_diagonal(&full.points);
         let step = (relative_sampling * diameter).max(1e-4);
         let (points, normals) = downsample(&full.points, &full.normals, step);
@@ -220,7 +227,7 @@ impl PpfModel {
             normals,
             spacing: step,
         };
-        Ok(Self::new(&sampled, step))
+        Self::new(&sampled, step)
     }
 
     /// The sampling and distance step (m).
