@@ -3,6 +3,7 @@
 
 pub mod calibrate;
 pub mod cli;
+pub mod demo;
 pub mod jobs;
 pub mod pose;
 pub mod serve;

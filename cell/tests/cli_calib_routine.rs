@@ -126,3 +126,141 @@ fn routine_on_the_simulated_cell_meets_the_quality_bar() {
     assert!(write_calibration(&path, &worse, true).is_ok());
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The routine driving the UR controller over TCP (`UrMotion` over `UrControl`: dashboard
+/// startup, RTDE, control script, one `movej` per view) on a simulated cell whose emulator
+/// listens on ephemeral loopback ports, the sensor following the emulated robot: the issue-6
+/// bar (15 views, ≤ 0.2 mm and ≤ 0.02°) holds, and the robot really went to every view.
+#[test]
+fn routine_over_the_ur_controller_meets_the_quality_bar() {
+    use cell::calibrate::ur_motion::UrMotion;
+    use cell::jobs::startup::{connect_controller_with, ControllerAddrs, SIM_WATCHDOG};
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let desc = demo_cell();
+    let cfg = sim::controller::EmulatorConfig::ephemeral(std::net::IpAddr::V4(
+        std::net::Ipv4Addr::new(127, 0, 0, 61),
+    ));
+    let sc = rt
+        .block_on(sim::cell::SimCell::start(&desc, Some(5), cfg))
+        .unwrap();
+    let e = sc.emulator();
+    let addrs = ControllerAddrs {
+        dashboard: e.dashboard_addr.to_string(),
+        rtde: e.rtde_addr.to_string(),
+        script: e.script_addrs[1].to_string(),
+    };
+    let (control, _dashboard) = rt
+        .block_on(connect_controller_with(&addrs, SIM_WATCHDOG))
+        .unwrap();
+    let control = Arc::new(control);
+    let ctx = CellContext::new(&desc, Some("zivid"), 500).unwrap();
+    let mut sensor = sc.sensor("zivid").unwrap();
+    let k = drivers::sensor::Sensor::intrinsics(&sensor);
+    let q0 = control.status().actual_q.to_vec();
+    let (plan, rejected) = plan_views(
+        &ctx.ik,
+        &ctx.model,
+        &ctx.nominal,
+        &ctx.board,
+        &k,
+        &q0,
+        &PlanOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(plan.len(), 15, "rejected: {rejected:#?}");
+    let mut motion = UrMotion::new(control.clone(), rt.handle().clone());
+    let opts = RoutineOptions {
+        setup: ctx.nominal.setup,
+        board: ctx.board,
+        holdout_every: 5,
+        capture_timeout: Duration::from_secs(10),
+        robot_id: ctx.robot_id.clone(),
+        sensor_name: ctx.sensor.clone(),
+    };
+    let fk = |q: &[f64]| ctx.fk(q);
+    let mut log = Vec::new();
+    let doc = execute(&mut motion, &mut sensor, &fk, &plan, &opts, &mut |p| {
+        log.push(p.to_string())
+    })
+    .unwrap();
+    eprintln!("{}", log.join("\n"));
+    assert_eq!(
+        log.iter().filter(|l| l.contains("captured")).count(),
+        15,
+        "{log:#?}"
+    );
+    // the emulated robot stands at the last view (it was moved there over TCP)
+    let q_end = sc.emulator().state().actual_q;
+    let last = &plan.last().unwrap().q;
+    let off = q_end
+        .iter()
+        .zip(last)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(off < 1e-4, "robot at {q_end:?}, last view {last:?}");
+    let est: cell_types::Pose = serde_json::from_value(doc["T_flange_camera"].clone()).unwrap();
+    let truth = sc.ground_truth().sensors["zivid"].t_flange_camera.unwrap();
+    let (mm, rad) = pose_error(&est.0, truth.iso());
+    eprintln!(
+        "T_flange_camera error over the controller: {:.4} mm, {:.5} deg",
+        mm * 1e3,
+        rad.to_degrees()
+    );
+    assert!(
+        mm <= 0.2e-3 && rad.to_degrees() <= 0.02,
+        "{} mm {} deg",
+        mm * 1e3,
+        rad.to_degrees()
+    );
+    drop(motion);
+    if let Ok(c) = Arc::try_unwrap(control) {
+        rt.block_on(c.close());
+    }
+    sc.shutdown();
+}
+
+/// Without `--sim`, `cell calibrate` connects the controller of `[robot.controller]`; nothing
+/// listening there is a clear error naming the address, and nothing is written.
+#[test]
+fn calibrate_without_a_controller_names_the_address() {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let assets = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
+    let text = std::fs::read_to_string(assets.join("cell/cell.toml"))
+        .unwrap()
+        .replace("\"../", &format!("\"{}/", assets.display()))
+        .replace(
+            "host = \"127.0.0.1\"",
+            &format!("host = \"127.0.0.1\"\ndashboard_port = {port}"),
+        );
+    let dir = std::env::temp_dir().join(format!("cell-calibrate-noctl-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let cell = dir.join("cell.toml");
+    std::fs::write(&cell, text).unwrap();
+    let out = dir.join("zivid.json");
+    let o = std::process::Command::new(env!("CARGO_BIN_EXE_cell"))
+        .args([
+            "calibrate",
+            cell.to_str().unwrap(),
+            "--sensor",
+            "zivid",
+            "--acm-samples",
+            "0",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains(&format!("127.0.0.1:{port}")), "{err}");
+    assert!(!out.exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}

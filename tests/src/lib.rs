@@ -185,3 +185,6 @@ impl Drop for CutProxy {
         self.accept.abort();
     }
 }
+
+pub mod serve;
+pub use serve::*;

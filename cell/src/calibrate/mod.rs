@@ -8,6 +8,7 @@ pub mod plan;
 pub mod record;
 pub mod routine;
 pub mod sim_adapter;
+pub mod ur_motion;
 
 pub use context::CellContext;
 pub use plan::{plan_views, Nominal, PlanOptions, PlannedView};

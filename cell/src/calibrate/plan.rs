@@ -10,7 +10,7 @@ use calib::synth::Board;
 use calib::Setup;
 use cell_types::Intrinsics;
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-use programs::collision::{CollisionModel, QueryOptions};
+use programs::collision::{CheckResult, CollisionError, CollisionModel, QueryOptions};
 use programs::robot::{Turns, UrIk};
 
 /// Planning settings.
@@ -120,21 +120,38 @@ fn motion_collision(
     to: &[f64],
     opts: &PlanOptions,
 ) -> Option<String> {
+    first_collision_on_joint_line(from, to, opts.max_joint_step, false, opts.margin, |q, o| {
+        model.check(q, o)
+    })
+}
+
+/// First collision along the straight joint-space line `from → to`, sampled every `step` rad of
+/// the largest joint travel (from the first step on, or from `from` itself with
+/// `include_start`), checked by `check` with `margin`; as a message naming the colliding pairs.
+/// Shared by the view planner and the job pipeline's moves to a program's start.
+pub(crate) fn first_collision_on_joint_line(
+    from: &[f64],
+    to: &[f64],
+    step: f64,
+    include_start: bool,
+    margin: f64,
+    check: impl Fn(&[f64], &QueryOptions) -> Result<CheckResult, CollisionError>,
+) -> Option<String> {
     let travel = from
         .iter()
         .zip(to)
         .map(|(a, b)| (a - b).abs())
         .fold(0.0, f64::max);
-    let n = ((travel / opts.max_joint_step).ceil() as usize).max(1);
+    let n = ((travel / step).ceil() as usize).max(1);
     let q_opts = QueryOptions {
-        margin: opts.margin,
-        max_distance: opts.margin.max(0.01),
+        margin,
+        max_distance: margin.max(0.01),
         ..Default::default()
     };
-    for i in 1..=n {
+    for i in usize::from(!include_start)..=n {
         let s = i as f64 / n as f64;
         let q: Vec<f64> = from.iter().zip(to).map(|(a, b)| a + s * (b - a)).collect();
-        match model.check(&q, &q_opts) {
+        match check(&q, &q_opts) {
             Ok(r) if r.collision => {
                 let pairs: Vec<String> = r
                     .pairs

@@ -8,6 +8,7 @@ use clap::{Parser, Subcommand};
 pub mod calib_cmd;
 pub mod calibrate;
 pub mod check;
+pub mod demo;
 pub mod pose_eval;
 pub mod pose_localize;
 pub mod program_import;
@@ -15,6 +16,7 @@ pub mod program_time;
 pub mod robot_check;
 pub mod robot_fk;
 pub mod robot_ik;
+pub mod serve;
 pub mod sim_cmd;
 
 #[derive(Parser, Debug)]
@@ -50,6 +52,11 @@ pub enum Command {
     Program(ProgramCommand),
     /// Validate a program of the cell on the located part, without moving the robot.
     Check(check::CheckArgs),
+    /// The startup service: connect and supervise the cell, run jobs, serve the operator API.
+    Serve(serve::ServeArgs),
+    /// The whole cell in-process against the simulated cell: startup, calibration, capture,
+    /// localization, validation, execution, and a report against the ground truth.
+    Demo(demo::DemoArgs),
 }
 
 #[derive(Subcommand, Debug)]
@@ -105,7 +112,9 @@ pub fn run(cli: Cli) -> anyhow::Result<()> {
         Command::Program(ProgramCommand::Time(a)) => program_time::run(&a, json),
         Command::Sim(a) => sim_cmd::run(&a, json),
         Command::Check(a) => check::run(&a, json),
+        Command::Demo(a) => demo::run(&a, json),
         Command::Program(ProgramCommand::Import(a)) => program_import::run(&a, json),
+        Command::Serve(a) => serve::run(&a, json),
     }
 }
 

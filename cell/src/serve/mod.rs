@@ -1,8 +1,26 @@
 //! The startup service `cell serve`: the operator API and page, the job runner and the
 //! supervision of the cell's connections.
+//!
+//! | module | concept |
+//! |---|---|
+//! | [`service`] | startup in order, READY, graceful shutdown |
+//! | [`connections`] | controller addresses, bring-up of dashboard / control / sensors / peripherals |
+//! | [`supervise`] | watching and reconnecting every connection, the status document |
+//! | [`calibration`] | is each sensor's calibration there and plausible |
+//! | [`runner`] | one job at a time, journaled, abortable |
+//! | [`execute`] | one job through the pipeline |
+//! | [`api`], [`page`] | the HTTP API and the operator page |
 
 pub mod api;
+pub mod calibration;
+pub mod connections;
+pub mod execute;
 pub mod page;
+pub mod runner;
+pub mod service;
+pub mod supervise;
+
+pub use service::{Environment, ServeConfig, ServeError, Service, ShutdownReport};
 
 use std::net::SocketAddr;
 use std::sync::Arc;

@@ -1,0 +1,163 @@
+//! The localize stage: the captured cloud moved into the robot's `base_link` frame through the
+//! calibration (`T_base_camera`), cropped to the job's work volume, and the part found in it by
+//! global registration and its ICP layers (`crate::pose::localize`).
+
+use crate::pose::filter::CropBox;
+use crate::pose::icp::{default_layers, Layer, Method};
+use crate::pose::io;
+use crate::pose::localize::{localize, prepare_scene, Part, PartConfig, SceneConfig};
+use crate::pose::verify::Verdict;
+use cell_types::cell::CellDescription;
+use cell_types::PointCloud;
+use nalgebra::{Isometry3, Point3, Vector3};
+
+/// The localization model of a part of the cell: its mesh sampled at diagonal / 250 (at least
+/// 1.5 mm: a 1 m door at 1.5 mm would be 400 k model points, as in `cell pose eval`), the ICP
+/// layers of `[[parts]] icp_layers` (distances, iterations and method over the default layer
+/// settings), no symmetries unless `symmetry = "none"` says otherwise.
+pub fn build_part(cell: &CellDescription, name: &str) -> Result<Part, String> {
+    let file = cell.path.display().to_string();
+    let p = cell.part(name).ok_or_else(|| {
+        let known: Vec<&str> = cell.parts.iter().map(|p| p.name.as_str()).collect();
+        format!(
+            "part `{name}` is not in {file} (parts: {})",
+            known.join(", ")
+        )
+    })?;
+    if p.symmetry != "none" {
+        return Err(format!(
+            "{file}: parts.{name}.symmetry = \"{}\": only \"none\" is supported by the job pipeline",
+            p.symmetry
+        ));
+    }
+    let mesh = io::read_mesh(&p.mesh, 1.0).map_err(|e| format!("{}: {e}", p.mesh.display()))?;
+    let (lo, hi) = mesh.vertices.iter().fold(
+        ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
+        |(mut lo, mut hi), v| {
+            for k in 0..3 {
+                lo[k] = lo[k].min(v[k]);
+                hi[k] = hi[k].max(v[k]);
+            }
+            (lo, hi)
+        },
+    );
+    let diagonal = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt();
+    let mut layers = default_layers();
+    if !p.icp_layers.is_empty() {
+        let defaults = default_layers();
+        layers = p
+            .icp_layers
+            .iter()
+            .enumerate()
+            .map(|(i, l)| {
+                let base = defaults
+                    .get(i)
+                    .cloned()
+                    .unwrap_or_else(|| defaults[defaults.len() - 1]);
+                let method = match l.method.as_deref() {
+                    None => Ok(base.method),
+                    Some("point_to_point") => Ok(Method::PointToPoint),
+                    Some("point_to_plane") => Ok(Method::PointToPlane),
+                    Some("generalized") => Ok(Method::Generalized),
+                    Some(m) => Err(format!(
+                        "{file}: parts.{name}.icp_layers[{i}].method: unknown method `{m}` (point_to_point, point_to_plane, generalized)"
+                    )),
+                }?;
+                Ok(Layer {
+                    max_distance: l.max_distance,
+                    max_iterations: l
+                        .iterations
+                        .map_or(base.max_iterations, |n| n as usize),
+                    method,
+                    ..base
+                })
+            })
+            .collect::<Result<Vec<Layer>, String>>()?;
+    }
+    let config = PartConfig {
+        spacing: 0.0015f64.max(diagonal / 250.0),
+        layers,
+        ..Default::default()
+    };
+    Part::from_mesh(name, &mesh, Vec::new(), config)
+        .map_err(|e| format!("part {name}: {}: {e}", p.mesh.display()))
+}
+
+/// `cloud` (camera frame) expressed in `base_link` through `T_base_camera`; normals rotated.
+pub fn cloud_in_base(cloud: &PointCloud, t_base_camera: &Isometry3<f64>) -> PointCloud {
+    let mut out = cloud.clone();
+    for p in &mut out.points {
+        if p.iter().all(|v| v.is_finite()) {
+            let q = t_base_camera * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+            *p = [q.x as f32, q.y as f32, q.z as f32];
+        }
+    }
+    if let Some(ns) = out.normals.as_mut() {
+        for n in ns {
+            if n.iter().all(|v| v.is_finite()) {
+                let m =
+                    t_base_camera.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+                *n = [m.x as f32, m.y as f32, m.z as f32];
+            }
+        }
+    }
+    out.frame = "base_link".into();
+    out
+}
+
+/// What the localize stage found.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Located {
+    pub part: String,
+    #[serde(rename = "T_base_part")]
+    pub t_base_part: cell_types::Pose,
+    pub fitness: f64,
+    pub rmse_m: f64,
+    pub coverage: f64,
+    pub hypotheses: usize,
+    /// Scene points used after cropping and downsampling.
+    pub scene_points: usize,
+}
+
+/// Why the part was not located.
+#[derive(Clone, Debug, PartialEq)]
+pub enum NotLocated {
+    /// The capture had nothing inside the crop box.
+    EmptyScene(String),
+    NotFound(String),
+    Ambiguous(String),
+    Error(String),
+}
+
+/// Localize `part` in `cloud` (camera frame) seen from `t_base_camera`, cropped to `crop`
+/// (`base_link`, min and max corners) when given.
+pub fn locate(
+    part: &Part,
+    cloud: &PointCloud,
+    t_base_camera: &Isometry3<f64>,
+    crop: Option<([f64; 3], [f64; 3])>,
+) -> Result<Located, NotLocated> {
+    let base_cloud = cloud_in_base(cloud, t_base_camera);
+    let mut cfg = SceneConfig {
+        voxel: part.config.spacing,
+        ..Default::default()
+    };
+    cfg.view.t_scene_camera = *t_base_camera;
+    cfg.crop = crop.map(|(lo, hi)| CropBox::aligned(lo, hi));
+    let scene =
+        prepare_scene(&base_cloud, &cfg).map_err(|e| NotLocated::EmptyScene(e.to_string()))?;
+    let loc = localize(part, &scene, None).map_err(|e| NotLocated::Error(e.to_string()))?;
+    match loc.verdict {
+        Verdict::Found => Ok(Located {
+            part: part.name.clone(),
+            t_base_part: cell_types::Pose(loc.t_scene_model),
+            fitness: loc.score.fitness,
+            rmse_m: loc.score.rmse,
+            coverage: loc.score.coverage,
+            hypotheses: loc.hypotheses,
+            scene_points: scene.cloud.len(),
+        }),
+        Verdict::NotFound { reason } => Err(NotLocated::NotFound(reason)),
+        Verdict::Ambiguous { reason } => Err(NotLocated::Ambiguous(reason)),
+    }
+}

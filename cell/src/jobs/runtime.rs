@@ -1,0 +1,201 @@
+//! What a job runs on: the loaded cell description, the connected controller, the sensors and
+//! their calibrations, and the limits a job must respect. Built once by whoever owns the
+//! connections (`cell serve`, `cell demo`) and shared by every job.
+
+use cell_types::cell::{CellDescription, Mount};
+use cell_types::Pose;
+use drivers::sensor::Sensor;
+use drivers::ur::control::UrControl;
+use nalgebra::Isometry3;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// A sensor shared between jobs (one capture at a time).
+pub type SharedSensor = Arc<tokio::sync::Mutex<Box<dyn Sensor>>>;
+
+fn mount_name<S: serde::Serializer>(m: &Mount, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(match m {
+        Mount::Flange => "flange",
+        Mount::World => "world",
+    })
+}
+
+/// The hand-eye result of one sensor, as the job needs it.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SensorCalibration {
+    pub sensor: String,
+    #[serde(serialize_with = "mount_name")]
+    pub mount: Mount,
+    /// Flange mount: `T_flange_camera`; world mount: `T_base_camera`.
+    pub pose: Pose,
+    /// Reprojection RMS over the solved views (px).
+    pub rms_px: f64,
+    /// Worst held-back view: pose the calibration predicts against its own PnP pose (mm, deg).
+    pub verification_max_mm: Option<f64>,
+    pub verification_max_deg: Option<f64>,
+    /// Where it came from (a file, or "routine" for one just computed).
+    pub source: String,
+}
+
+impl SensorCalibration {
+    /// From a calibration document written by the routine (`crate::calibrate::execute`).
+    pub fn from_document(
+        sensor: &str,
+        mount: Mount,
+        doc: &serde_json::Value,
+        source: &str,
+    ) -> Result<SensorCalibration, String> {
+        let key = match mount {
+            Mount::Flange => "T_flange_camera",
+            Mount::World => "T_base_camera",
+        };
+        let pose: Pose = serde_json::from_value(doc[key].clone()).map_err(|e| {
+            format!("{source}: {key}: missing or not a pose ({e}); is this the calibration of a {} sensor?", match mount { Mount::Flange => "flange-mounted", Mount::World => "world-mounted" })
+        })?;
+        let rms_px = doc["residuals"]["rms_px"]
+            .as_f64()
+            .filter(|v| v.is_finite())
+            .ok_or_else(|| format!("{source}: residuals.rms_px: missing or not a number"))?;
+        let get = |k: &str| doc["verification"][k].as_f64();
+        Ok(SensorCalibration {
+            sensor: sensor.to_string(),
+            mount,
+            pose,
+            rms_px,
+            verification_max_mm: get("max_mm"),
+            verification_max_deg: get("max_deg"),
+            source: source.to_string(),
+        })
+    }
+
+    /// Reads the calibration file of `sensor`.
+    pub fn load(path: &Path, sensor: &str, mount: Mount) -> Result<SensorCalibration, String> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| format!("{file}: {e}"))?;
+        let doc: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
+            format!(
+                "{file}:{}:{}: not a calibration document: {e}",
+                e.line(),
+                e.column()
+            )
+        })?;
+        Self::from_document(sensor, mount, &doc, &file)
+    }
+
+    /// `T_base_camera` with the robot at `T_base_flange` (ignored for a world mount).
+    pub fn t_base_camera(&self, t_base_flange: &Isometry3<f64>) -> Isometry3<f64> {
+        match self.mount {
+            Mount::Flange => t_base_flange * self.pose.iso(),
+            Mount::World => *self.pose.iso(),
+        }
+    }
+}
+
+/// Limits a job is held to.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct JobLimits {
+    /// A job refuses to start when its sensor's calibration reprojects worse than this (px).
+    pub max_calibration_rms_px: f64,
+    /// ... or its held-back views disagree by more than this (mm).
+    pub max_calibration_verification_mm: f64,
+    /// Largest distance (rad, any joint) of the executed joint path from the commanded one.
+    pub max_tracking_error_rad: f64,
+    /// Clearance demanded against obstacles and the robot itself (m).
+    pub margin: f64,
+    /// Clearance demanded against the located part (m).
+    pub part_margin: f64,
+    /// Joint acceleration used to time programs (rad/s²).
+    pub amax: f64,
+    /// Speed and acceleration of the joint moves to the capture and program start (rad/s, rad/s²).
+    pub move_speed: f64,
+    pub move_acceleration: f64,
+    /// Random configurations sampled for the allowed-collision matrix of each job's scene.
+    pub acm_samples: usize,
+    /// `servoj` lookahead time (s) and gain: the controller follows the setpoints with a time
+    /// constant of about lookahead · 300 / gain. A stiff 9 ms keeps the corner-cutting of that
+    /// lag (≈ joint acceleration × τ²) far below the path bar; the timed path is smooth
+    /// (acceleration-limited), so the stiffness asks nothing unreasonable of the arm.
+    pub servo_lookahead: f64,
+    pub servo_gain: f64,
+}
+
+impl Default for JobLimits {
+    fn default() -> Self {
+        JobLimits {
+            max_calibration_rms_px: 1.0,
+            max_calibration_verification_mm: 1.0,
+            max_tracking_error_rad: 0.005,
+            margin: 0.0,
+            part_margin: 0.01,
+            amax: 2.5,
+            move_speed: 1.0,
+            move_acceleration: 1.4,
+            acm_samples: 2000,
+            servo_lookahead: 0.03,
+            servo_gain: 1000.0,
+        }
+    }
+}
+
+/// The cell a job runs on.
+pub struct CellRuntime {
+    pub cell: CellDescription,
+    /// The folder of `cell.toml` (relative paths in it are resolved against it).
+    pub dir: PathBuf,
+    pub control: Arc<UrControl>,
+    /// By sensor name.
+    pub sensors: BTreeMap<String, SharedSensor>,
+    /// By sensor name.
+    pub calibration: BTreeMap<String, SensorCalibration>,
+    pub limits: JobLimits,
+    /// Localization models by part name, built on first use (sampling a mesh and its feature
+    /// table takes a while; the parts do not change while the cell runs).
+    parts: std::sync::Mutex<BTreeMap<String, Arc<crate::pose::localize::Part>>>,
+    /// Held by the running job: one motion job at a time.
+    pub(crate) motion_lock: tokio::sync::Mutex<()>,
+}
+
+impl CellRuntime {
+    pub fn new(
+        cell: CellDescription,
+        control: Arc<UrControl>,
+        sensors: BTreeMap<String, SharedSensor>,
+        calibration: BTreeMap<String, SensorCalibration>,
+        limits: JobLimits,
+    ) -> CellRuntime {
+        let dir = cell
+            .path
+            .parent()
+            .map(Path::to_path_buf)
+            .unwrap_or_else(|| PathBuf::from("."));
+        CellRuntime {
+            cell,
+            dir,
+            control,
+            sensors,
+            calibration,
+            limits,
+            parts: Default::default(),
+            motion_lock: tokio::sync::Mutex::new(()),
+        }
+    }
+
+    /// The localization model of `part` (cached).
+    pub fn part_model(&self, part: &str) -> Result<Arc<crate::pose::localize::Part>, String> {
+        if let Some(p) = self
+            .parts
+            .lock()
+            .map_err(|_| "part cache lock poisoned".to_string())?
+            .get(part)
+        {
+            return Ok(p.clone());
+        }
+        let built = Arc::new(super::localize::build_part(&self.cell, part)?);
+        self.parts
+            .lock()
+            .map_err(|_| "part cache lock poisoned".to_string())?
+            .insert(part.to_string(), built.clone());
+        Ok(built)
+    }
+}

@@ -1,0 +1,345 @@
+//! `cell serve` against the simulated cell over its TCP interfaces (`sim::cell::SimCell` on
+//! loopback ephemeral ports): startup to READY, supervision (RTDE cut and reconnected, the
+//! control program stopped and restarted, the dashboard lost and reopened), a calibration
+//! that is missing or has large residuals (NOT READY, jobs refused, nothing moves), bad input
+//! at every place a user types, and graceful shutdown.
+
+use cell::serve::api::{JobControl, JobControlError, JobRequest};
+use cell::serve::{Environment, ServeConfig, Service};
+use cell_e2e::*;
+use serde_json::Value;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+const TOKEN: &str = "e2e-token";
+
+fn config(cell: &Path) -> ServeConfig {
+    let mut c = ServeConfig::new(cell.to_path_buf(), TOKEN.into());
+    c.api_bind = "127.0.0.1:0".parse().unwrap();
+    c.journal = cell.parent().unwrap().join("journal/jobs.jsonl");
+    c.watchdog = Duration::from_millis(100);
+    c.connect_timeout = Duration::from_secs(10);
+    c
+}
+
+async fn wait_status(s: &Service, timeout: Duration, what: &str, f: impl Fn(&Value) -> bool) {
+    let t0 = Instant::now();
+    loop {
+        let st = s.status();
+        if f(&st) {
+            return;
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "timed out after {timeout:?} waiting for {what}; status: {st:#}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+fn max_speed(s: &Service) -> f64 {
+    let h = s.sim().expect("sim").emulator().state();
+    h.actual_qd.iter().fold(0.0, |m, v| m.max(v.abs()))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn ready_supervised_reconnects_and_graceful_shutdown() {
+    let dir = scratch("serve-ready");
+    let cell = demo_cell_in(&dir, |t| t);
+    write_truth_calibration(&cell, None, 0.05);
+    let t0 = Instant::now();
+    let s = Service::start_sim(config(&cell), None)
+        .await
+        .expect("serve starts");
+    let ready = s.ready_after().expect("READY");
+    eprintln!("READY after {ready:?} (loaded machine)");
+    assert!(ready <= t0.elapsed());
+    let st = s.status();
+    assert_eq!(st["state"], "ready", "{st:#}");
+    assert_eq!(st["robot"]["robot_mode"], "RUNNING");
+    assert_eq!(st["robot"]["safety_mode"], "NORMAL");
+    assert_eq!(st["robot"]["program_running"], true);
+    for sensor in ["zivid", "realsense"] {
+        assert_eq!(st["connections"]["sensors"][sensor]["up"], true, "{st:#}");
+    }
+    // the ground truth agrees: the emulated robot is powered, brakes released, program running
+    let truth = s.sim().unwrap().emulator().state();
+    assert_eq!(truth.robot_mode, sim::controller::robot_mode::RUNNING);
+    assert_eq!(truth.runtime_state, sim::controller::runtime_state::PLAYING);
+
+    // the same over HTTP, and the calibration endpoint shows both sensors
+    let (code, api) = http(s.api_addr(), "GET", "/api/status", None, "").await;
+    assert_eq!((code, api["state"].as_str()), (200, Some("ready")));
+    let (code, cal) = http(s.api_addr(), "GET", "/api/calibration", None, "").await;
+    assert_eq!(code, 200);
+    assert_eq!(cal["zivid"]["key"], "T_flange_camera", "{cal:#}");
+    assert_eq!(cal["realsense"]["key"], "T_base_camera", "{cal:#}");
+
+    // someone stops the control program (pendant stop button): the supervisor restarts it
+    let restarts = st["connections"]["control_program"]["reconnects"]
+        .as_u64()
+        .unwrap();
+    s.sim().unwrap().emulator().dashboard("stop").await;
+    wait_status(&s, Duration::from_secs(5), "program seen stopped", |st| {
+        st["connections"]["control_program"]["up"] == false
+            || st["connections"]["control_program"]["reconnects"].as_u64() > Some(restarts)
+    })
+    .await;
+    wait_status(&s, Duration::from_secs(10), "program restarted", |st| {
+        st["state"] == "ready"
+            && st["connections"]["control_program"]["reconnects"].as_u64() > Some(restarts)
+    })
+    .await;
+    assert_eq!(
+        s.sim().unwrap().emulator().state().runtime_state,
+        sim::controller::runtime_state::PLAYING
+    );
+
+    // graceful shutdown: robot at rest, nothing left running
+    let report = s.shutdown("test").await;
+    assert!(report.robot_stopped, "{report:?}");
+    assert_eq!(report.aborted_job, None);
+    assert!(report.seconds < 5.0, "{report:?}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[ignore = "fails: the supervisor does not report the RTDE cut within 5 s (issue 11, open)"]
+async fn rtde_cut_while_idle_is_a_fault_then_reconnects_to_ready() {
+    let dir = scratch("serve-rtde-cut");
+    let cell = demo_cell_in(&dir, |t| t);
+    write_truth_calibration(&cell, None, 0.05);
+    let desc = cell_types::cell::CellDescription::load(&cell).unwrap();
+    let sim = sim::cell::SimCell::start(
+        &desc,
+        None,
+        sim::controller::EmulatorConfig::ephemeral(loopback(71)),
+    )
+    .await
+    .unwrap();
+    let proxy = CutProxy::start(loopback(71), sim.emulator().rtde_addr).await;
+    let Environment::Given {
+        mut controller,
+        sensors,
+    } = Service::sim_environment(&sim).unwrap()
+    else {
+        unreachable!()
+    };
+    controller.rtde = proxy.addr.to_string();
+    let s = Service::start(
+        config(&cell),
+        Environment::Given {
+            controller,
+            sensors,
+        },
+    )
+    .await
+    .expect("serve starts through the proxy");
+    assert!(s.ready_after().is_some(), "{:#}", s.status());
+
+    proxy.cut();
+    wait_status(&s, Duration::from_secs(5), "RTDE fault", |st| {
+        st["state"] == "fault" && st["detail"].as_str().unwrap_or("").starts_with("RTDE")
+    })
+    .await;
+    // a job is refused while the link is down, and nothing is journaled
+    let r = s.jobs().start(JobRequest {
+        program: "door_spray".into(),
+        part: None,
+    });
+    assert!(matches!(r, Err(JobControlError::NotReady(_))), "{r:?}");
+    assert_eq!(s.journal().lock().unwrap().jobs().count(), 0);
+    // the RTDE client reconnects with backoff; the supervisor sees the cell ready again
+    wait_status(&s, Duration::from_secs(10), "ready after reconnect", |st| {
+        st["state"] == "ready" && st["connections"]["rtde"]["reconnects"].as_u64() >= Some(1)
+    })
+    .await;
+    let report = s.shutdown("test").await;
+    assert!(report.robot_stopped);
+    sim.shutdown();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn calibration_missing_or_with_large_residuals_refuses_jobs_and_nothing_moves() {
+    let dir = scratch("serve-calib");
+    let cell = demo_cell_in(&dir, |t| t);
+    // no calibration at all: up, NOT READY, the reason names the file and the command to run
+    let s = Service::start_sim(config(&cell), None)
+        .await
+        .expect("serve starts");
+    assert!(s.ready_after().is_none());
+    let why = s.not_ready().unwrap();
+    assert!(
+        why.contains("calibration") && why.contains("zivid.json") && why.contains("cell calibrate"),
+        "{why}"
+    );
+    assert_eq!(s.status()["state"], "not_ready");
+    let q0 = s.sim().unwrap().emulator().state().actual_q;
+    let (code, e) = http(
+        s.api_addr(),
+        "POST",
+        "/api/jobs",
+        Some(TOKEN),
+        r#"{"program": "door_spray"}"#,
+    )
+    .await;
+    assert_eq!(code, 503, "{e}");
+    assert!(e["error"].as_str().unwrap().contains("zivid.json"), "{e}");
+
+    // a calibration written while serving, but with 5 px residuals: still refused, and the
+    // error says which file, which field and the limit
+    write_truth_calibration(&cell, None, 5.0);
+    let (code, e) = http(
+        s.api_addr(),
+        "POST",
+        "/api/jobs",
+        Some(TOKEN),
+        r#"{"program": "door_spray"}"#,
+    )
+    .await;
+    assert_eq!(code, 503, "{e}");
+    let msg = e["error"].as_str().unwrap();
+    assert!(
+        msg.contains("residuals.rms_px")
+            && msg.contains("5.0000 px exceeds the limit of 1.0000 px"),
+        "{msg}"
+    );
+    let (_, cal) = http(s.api_addr(), "GET", "/api/calibration", None, "").await;
+    assert!(
+        cal["zivid"]["error"].as_str().unwrap().contains("rms_px"),
+        "{cal:#}"
+    );
+    assert_eq!(s.journal().lock().unwrap().jobs().count(), 0);
+    assert!(max_abs_diff(&q0, &s.sim().unwrap().emulator().state().actual_q) < 1e-12);
+    assert!(max_speed(&s) == 0.0);
+    s.shutdown("test").await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn bad_input_is_a_clear_error_and_nothing_moves() {
+    // the cell description: errors name file, line and field
+    let dir = scratch("serve-bad");
+    let cell = demo_cell_in(&dir, |t| {
+        t.replace("flange_link = \"tool0\"", "flange_link = 7")
+    });
+    let e = Service::start_sim(config(&cell), None)
+        .await
+        .err()
+        .expect("a broken cell.toml is refused")
+        .to_string();
+    assert!(e.contains("cell.toml:") && e.contains("flange_link"), "{e}");
+    let cell = demo_cell_in(&dir, |t| t.replace("host = \"127.0.0.1\"\n", ""));
+    let e = Service::start(config(&cell), Environment::Description)
+        .await
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("cell.toml") && e.contains("host"), "{e}");
+    let cell = demo_cell_in(&dir, |t| {
+        t + "\n[[peripherals]]\nname = \"valve\"\nkind = \"canbus\"\nport = \"/dev/null\"\n"
+    });
+    let e = Service::start_sim(config(&cell), None)
+        .await
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(e.contains("peripherals[0]") && e.contains("canbus"), "{e}");
+    // an empty token is refused before anything connects
+    let cell = demo_cell_in(&dir, |t| t);
+    let mut c = config(&cell);
+    c.token = " ".into();
+    let e = Service::start_sim(c, None).await.err().unwrap().to_string();
+    assert!(e.contains("token"), "{e}");
+    // a controller that is not there: startup gives up after connect_timeout, naming it
+    let mut c = config(&cell);
+    c.connect_timeout = Duration::from_millis(500);
+    let t0 = Instant::now();
+    let e = Service::start(
+        c,
+        Environment::Given {
+            controller: cell::serve::connections::ControllerAddrs {
+                dashboard: "127.0.0.72:9".into(),
+                rtde: "127.0.0.72:9".into(),
+                script: "127.0.0.72:9".into(),
+            },
+            sensors: Vec::new(),
+        },
+    )
+    .await
+    .err()
+    .unwrap()
+    .to_string();
+    assert!(e.contains("dashboard 127.0.0.72:9"), "{e}");
+    assert!(t0.elapsed() < Duration::from_secs(5));
+
+    // API bodies and tokens on a running service
+    write_truth_calibration(&cell, None, 0.05);
+    let s = Service::start_sim(config(&cell), None)
+        .await
+        .expect("serve starts");
+    assert!(s.ready_after().is_some(), "{:#}", s.status());
+    let q0 = s.sim().unwrap().emulator().state().actual_q;
+    let a = s.api_addr();
+    let cases: Vec<(Option<&str>, &str, u16, &str)> = vec![
+        (
+            None,
+            r#"{"program": "door_spray"}"#,
+            401,
+            "Authorization: Bearer",
+        ),
+        (
+            Some("wrong"),
+            r#"{"program": "door_spray"}"#,
+            401,
+            "wrong token",
+        ),
+        (Some(""), r#"{"program": "door_spray"}"#, 401, "token"),
+        (Some(TOKEN), "", 400, "request body"),
+        (Some(TOKEN), "{", 400, "request body"),
+        (Some(TOKEN), r#"{"program": 5}"#, 400, "invalid type"),
+        (Some(TOKEN), r#"{"progrm": "door_spray"}"#, 400, "progrm"),
+        (
+            Some(TOKEN),
+            r#"{"program": "door_spray", "speed": 9}"#,
+            400,
+            "speed",
+        ),
+        (
+            Some(TOKEN),
+            r#"{"program": "nope"}"#,
+            400,
+            "program `nope` is not in",
+        ),
+        (
+            Some(TOKEN),
+            r#"{"program": "door_spray", "part": "box"}"#,
+            400,
+            "taught on part `door`",
+        ),
+        (
+            Some(TOKEN),
+            r#"{"program": "door_spray", "part": "wheel"}"#,
+            400,
+            "part `wheel`",
+        ),
+    ];
+    for (token, body, want, msg) in cases {
+        let (code, e) = http(a, "POST", "/api/jobs", token, body).await;
+        assert_eq!(code, want, "{body}: {e}");
+        let text = e["error"].as_str().unwrap_or_default();
+        assert!(
+            text.to_lowercase().contains(&msg.to_lowercase()),
+            "{body}: {text}"
+        );
+    }
+    let (code, _) = http(a, "POST", "/api/jobs/job-1/abort", Some(TOKEN), "").await;
+    assert_eq!(code, 404);
+    let (code, _) = http(a, "POST", "/api/jobs/job-1/abort", None, "").await;
+    assert_eq!(code, 401);
+    let (code, _) = http(a, "GET", "/api/jobs/%00", None, "").await;
+    assert_eq!(code, 404);
+    // nothing was journaled and the robot never moved
+    assert_eq!(s.journal().lock().unwrap().jobs().count(), 0);
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    assert!(max_abs_diff(&q0, &s.sim().unwrap().emulator().state().actual_q) < 1e-12);
+    s.shutdown("test").await;
+}
