@@ -24,6 +24,7 @@ use programs::validate::{
 };
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
@@ -341,6 +342,68 @@ async fn blocking<T: Send + 'static>(
         .map_err(|e| JobError::Program(format!("{what} task: {e}")))?
 }
 
+/// Extra time a driver gets past the capture timeout to report it itself (its own error says
+/// more than ours) before the pipeline gives up on it.
+const CAPTURE_GRACE: Duration = Duration::from_millis(250);
+
+/// One capture of `sensor`, held to `timeout` whether or not the driver honours it: waiting
+/// for the sensor (an earlier capture may hold it) and the capture itself both count. An
+/// abort ends the wait at once. The capture runs on its own task, so a driver that blocks
+/// its thread inside `capture` holds up that worker, not the timer; on a timeout or an abort
+/// the task is cancelled, which drops the driver's future and releases the sensor for the
+/// next job (a driver blocked inside its poll releases it when the poll returns).
+async fn capture_frame(
+    sensor: super::runtime::SharedSensor,
+    sensor_name: &str,
+    timeout: Duration,
+    abort: &watch::Receiver<bool>,
+) -> Result<Frame, JobError> {
+    let got_sensor = Arc::new(AtomicBool::new(false));
+    let mut task = {
+        let got_sensor = got_sensor.clone();
+        tokio::spawn(async move {
+            let mut s = sensor.lock().await;
+            got_sensor.store(true, Ordering::SeqCst);
+            s.capture(timeout).await
+        })
+    };
+    let mut abort = abort.clone();
+    let aborted = async move {
+        // a dropped sender is no abort
+        if abort.wait_for(|a| *a).await.is_err() {
+            std::future::pending::<()>().await;
+        }
+    };
+    let waited = tokio::select! {
+        r = tokio::time::timeout(timeout + CAPTURE_GRACE, &mut task) => r,
+        _ = aborted => {
+            task.abort();
+            return Err(JobError::Aborted(Stage::Capture));
+        }
+    };
+    let seconds = timeout.as_secs_f64();
+    match waited {
+        Ok(Ok(Ok(frame))) => Ok(frame),
+        Ok(Ok(Err(e))) => Err(JobError::Capture(format!(
+            "sensor `{sensor_name}` (capture timeout {seconds} s): {e}; the program was not sent to the robot"
+        ))),
+        Ok(Err(e)) => Err(JobError::Capture(format!(
+            "sensor `{sensor_name}`: the capture task ended abnormally: {e}"
+        ))),
+        Err(_) => {
+            task.abort();
+            let what = if got_sensor.load(Ordering::SeqCst) {
+                "delivered no frame within the capture timeout"
+            } else {
+                "was still held by an earlier capture that never returned, past the capture timeout"
+            };
+            Err(JobError::Capture(format!(
+                "sensor `{sensor_name}` {what} of {seconds} s; the program was not sent to the robot"
+            )))
+        }
+    }
+}
+
 /// Build the collision scene of the cell (with the part where located) off the async threads.
 async fn scene_of(
     rt: &CellRuntime,
@@ -573,12 +636,7 @@ async fn stages<P: FnMut(&Progress)>(
         let joints = rt.control.status().actual_q;
         let t_base_camera = calib.t_base_camera(&arm0.fk(&joints));
         let sensor = rt.sensors[&sensor_name].clone();
-        let frame = {
-            let mut s = sensor.lock().await;
-            s.capture(Duration::from_secs(10))
-                .await
-                .map_err(|e| JobError::Capture(format!("{sensor_name}: {e}")))?
-        };
+        let frame = capture_frame(sensor, &sensor_name, rt.limits.capture_timeout, abort).await?;
         let valid_points = frame
             .cloud
             .points

@@ -10,6 +10,7 @@ use nalgebra::Isometry3;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
+use std::time::Duration;
 
 /// A sensor shared between jobs (one capture at a time).
 pub type SharedSensor = Arc<tokio::sync::Mutex<Box<dyn Sensor>>>;
@@ -118,6 +119,10 @@ pub struct JobLimits {
     /// (acceleration-limited), so the stiffness asks nothing unreasonable of the arm.
     pub servo_lookahead: f64,
     pub servo_gain: f64,
+    /// Longest a capture may take, from asking for the sensor to holding the frame. The
+    /// sensor is told this timeout, and the pipeline enforces it as well: a driver that does
+    /// not honour it (a hung device, a stalled connection) must not hang the job.
+    pub capture_timeout: Duration,
 }
 
 impl Default for JobLimits {
@@ -134,6 +139,7 @@ impl Default for JobLimits {
             acm_samples: 2000,
             servo_lookahead: 0.03,
             servo_gain: 1000.0,
+            capture_timeout: Duration::from_secs(10),
         }
     }
 }

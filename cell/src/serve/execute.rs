@@ -6,7 +6,7 @@
 use super::api::JobRequest;
 use super::runner::RunnerContext;
 use super::service::event;
-use crate::jobs::{run_job, CellRuntime, JobError, JobLimits, SensorCalibration, SharedSensor};
+use crate::jobs::{run_job, CellRuntime, JobError, SensorCalibration, SharedSensor};
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -43,7 +43,7 @@ fn runtime(ctx: &RunnerContext) -> Result<CellRuntime, JobFailure> {
         ctx.control.clone(),
         sensors,
         calibration,
-        JobLimits::default(),
+        ctx.job_limits.clone(),
     ))
 }
 

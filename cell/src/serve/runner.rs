@@ -34,6 +34,8 @@ pub struct RunnerContext {
     pub events: broadcast::Sender<ApiEvent>,
     pub health: Arc<Mutex<Health>>,
     pub limits: CalibrationLimits,
+    /// What every job is held to.
+    pub job_limits: crate::jobs::JobLimits,
     /// The calibration document the API shows, refreshed by every job's check.
     pub calibration: watch::Sender<Value>,
 }

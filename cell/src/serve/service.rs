@@ -21,7 +21,7 @@ use super::connections::{
 };
 use super::runner::{JobRunner, RunnerContext};
 use super::supervise::{supervise, Health};
-use crate::jobs::Journal;
+use crate::jobs::{JobLimits, Journal};
 use cell_types::cell::CellDescription;
 use drivers::ur::control::UrControl;
 use drivers::ur::rtde::Backoff;
@@ -47,6 +47,8 @@ pub struct ServeConfig {
     /// How long startup retries a controller that does not answer.
     pub connect_timeout: Duration,
     pub calibration: CalibrationLimits,
+    /// What every job is held to (capture timeout, tracking error, clearances, ...).
+    pub jobs: JobLimits,
 }
 
 impl ServeConfig {
@@ -66,6 +68,7 @@ impl ServeConfig {
             watchdog: Duration::from_millis(50),
             connect_timeout: Duration::from_secs(30),
             calibration: CalibrationLimits::default(),
+            jobs: JobLimits::default(),
         }
     }
 }
@@ -255,6 +258,7 @@ impl Service {
             events: events.clone(),
             health: health.clone(),
             limits: cfg.calibration.clone(),
+            job_limits: cfg.jobs.clone(),
             calibration: cal_tx,
         }));
 
