@@ -346,12 +346,21 @@ async fn blocking<T: Send + 'static>(
 /// more than ours) before the pipeline gives up on it.
 const CAPTURE_GRACE: Duration = Duration::from_millis(250);
 
+/// A task cancelled when its handle is dropped.
+struct AbortOnDrop<T>(tokio::task::JoinHandle<T>);
+
+impl<T> Drop for AbortOnDrop<T> {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
 /// One capture of `sensor`, held to `timeout` whether or not the driver honours it: waiting
 /// for the sensor (an earlier capture may hold it) and the capture itself both count. An
 /// abort ends the wait at once. The capture runs on its own task, so a driver that blocks
 /// its thread inside `capture` holds up that worker, not the timer; on a timeout or an abort
 /// the task is cancelled, which drops the driver's future and releases the sensor for the
-/// next job (a driver blocked inside its poll releases it when the poll returns).
+/// next job (a driver blocked inside its poll releases it when that poll returns).
 async fn capture_frame(
     sensor: super::runtime::SharedSensor,
     sensor_name: &str,
@@ -359,14 +368,17 @@ async fn capture_frame(
     abort: &watch::Receiver<bool>,
 ) -> Result<Frame, JobError> {
     let got_sensor = Arc::new(AtomicBool::new(false));
-    let mut task = {
+    // Cancelled however this function ends, also when the job itself is dropped (the runner
+    // drops a job that does not stop in time after an abort): a detached capture would keep
+    // the sensor locked.
+    let mut task = AbortOnDrop({
         let got_sensor = got_sensor.clone();
         tokio::spawn(async move {
             let mut s = sensor.lock().await;
             got_sensor.store(true, Ordering::SeqCst);
             s.capture(timeout).await
         })
-    };
+    });
     let mut abort = abort.clone();
     let aborted = async move {
         // a dropped sender is no abort
@@ -375,11 +387,8 @@ async fn capture_frame(
         }
     };
     let waited = tokio::select! {
-        r = tokio::time::timeout(timeout + CAPTURE_GRACE, &mut task) => r,
-        _ = aborted => {
-            task.abort();
-            return Err(JobError::Aborted(Stage::Capture));
-        }
+        r = tokio::time::timeout(timeout + CAPTURE_GRACE, &mut task.0) => r,
+        _ = aborted => return Err(JobError::Aborted(Stage::Capture)),
     };
     let seconds = timeout.as_secs_f64();
     match waited {
@@ -391,11 +400,10 @@ async fn capture_frame(
             "sensor `{sensor_name}`: the capture task ended abnormally: {e}"
         ))),
         Err(_) => {
-            task.abort();
             let what = if got_sensor.load(Ordering::SeqCst) {
                 "delivered no frame within the capture timeout"
             } else {
-                "was still held by an earlier capture that never returned, past the capture timeout"
+                "was still in use (an earlier capture had not returned) past the capture timeout"
             };
             Err(JobError::Capture(format!(
                 "sensor `{sensor_name}` {what} of {seconds} s; the program was not sent to the robot"
@@ -853,4 +861,139 @@ async fn stages<P: FnMut(&Progress)>(
         execution,
         stages: run.stages,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use drivers::sensor::{BoxFuture, Health, Sensor, SensorError, SensorInfo, SensorSettings};
+
+    /// A sensor that never delivers: it ignores the timeout (`honours: false`, a hung device)
+    /// or reports it after waiting it out (`honours: true`, a well-behaved driver).
+    struct Stalled {
+        honours: bool,
+        dropped: Arc<AtomicBool>,
+    }
+
+    struct SetOnDrop(Arc<AtomicBool>);
+    impl Drop for SetOnDrop {
+        fn drop(&mut self) {
+            self.0.store(true, Ordering::SeqCst);
+        }
+    }
+
+    impl Sensor for Stalled {
+        fn info(&self) -> SensorInfo {
+            SensorInfo {
+                name: "cam".into(),
+                model: "stalled (test)".into(),
+                serial: "0".into(),
+                firmware: None,
+            }
+        }
+        fn intrinsics(&self) -> cell_types::Intrinsics {
+            cell_types::Intrinsics::pinhole(500.0, 500.0, 320.0, 240.0)
+        }
+        fn settings(&self) -> SensorSettings {
+            SensorSettings::default()
+        }
+        fn set_settings(&mut self, _: SensorSettings) -> Result<(), SensorError> {
+            Ok(())
+        }
+        fn health(&self) -> Health {
+            Health::Ok
+        }
+        fn capture(&mut self, timeout: Duration) -> BoxFuture<'_, Result<Frame, SensorError>> {
+            let guard = SetOnDrop(self.dropped.clone());
+            let honours = self.honours;
+            Box::pin(async move {
+                let _guard = guard;
+                if honours {
+                    tokio::time::sleep(timeout).await;
+                    return Err(SensorError::Timeout(timeout));
+                }
+                std::future::pending().await
+            })
+        }
+    }
+
+    fn stalled(honours: bool) -> (super::super::runtime::SharedSensor, Arc<AtomicBool>) {
+        let dropped = Arc::new(AtomicBool::new(false));
+        let s: Box<dyn Sensor> = Box::new(Stalled {
+            honours,
+            dropped: dropped.clone(),
+        });
+        (Arc::new(tokio::sync::Mutex::new(s)), dropped)
+    }
+
+    const T: Duration = Duration::from_millis(200);
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_hung_capture_times_out_names_the_sensor_and_frees_it() {
+        let (sensor, dropped) = stalled(false);
+        let (_tx, abort) = watch::channel(false);
+        let t0 = Instant::now();
+        let e = capture_frame(sensor.clone(), "cam", T, &abort)
+            .await
+            .unwrap_err();
+        let took = t0.elapsed();
+        assert_eq!(e.kind(), "capture");
+        assert_eq!(
+            e.to_string(),
+            "capture: sensor `cam` delivered no frame within the capture timeout of 0.2 s; the program was not sent to the robot"
+        );
+        assert!(took >= T + CAPTURE_GRACE, "{took:?}");
+        assert!(took < Duration::from_secs(5), "{took:?}");
+        // cancelled: the driver's future is dropped and the sensor unlocked
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        assert!(dropped.load(Ordering::SeqCst));
+        assert!(sensor.try_lock().is_ok());
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_driver_reporting_its_own_timeout_keeps_its_error_and_a_busy_sensor_times_out() {
+        let (sensor, _) = stalled(true);
+        let (_tx, abort) = watch::channel(false);
+        let e = capture_frame(sensor.clone(), "cam", T, &abort)
+            .await
+            .unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "capture: sensor `cam` (capture timeout 0.2 s): capture timed out after 200ms; the program was not sent to the robot"
+        );
+        // someone else holds the sensor for longer than the timeout
+        let held = sensor.clone().lock_owned().await;
+        let e = capture_frame(sensor.clone(), "cam", T, &abort)
+            .await
+            .unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("capture: sensor `cam` was still in use (an earlier capture had not returned) past the capture timeout of 0.2 s"),
+            "{e}"
+        );
+        drop(held);
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn an_abort_ends_a_hung_capture_at_once() {
+        let (sensor, dropped) = stalled(false);
+        let (tx, abort) = watch::channel(false);
+        let long = Duration::from_secs(3600);
+        let job = tokio::spawn({
+            let sensor = sensor.clone();
+            async move { capture_frame(sensor, "cam", long, &abort).await }
+        });
+        tokio::time::sleep(Duration::from_millis(100)).await;
+        let t0 = Instant::now();
+        tx.send(true).unwrap();
+        let r = tokio::time::timeout(Duration::from_secs(5), job)
+            .await
+            .expect("the abort ends the capture")
+            .unwrap();
+        assert!(matches!(r, Err(JobError::Aborted(Stage::Capture))), "{r:?}");
+        assert!(t0.elapsed() < Duration::from_secs(2));
+        tokio::time::sleep(Duration::from_millis(50)).await;
+        assert!(dropped.load(Ordering::SeqCst));
+        assert!(sensor.try_lock().is_ok());
+    }
 }
