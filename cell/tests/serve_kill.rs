@@ -13,6 +13,7 @@
 #[path = "../../tests/src/serve.rs"]
 mod serve_support;
 
+use drivers::ur::control::error_code;
 use drivers::ur::rtde::{RtdeClient, RtdeConfig};
 use serde_json::Value;
 use serve_support::{demo_cell_in, http, scratch};
@@ -26,8 +27,10 @@ use std::time::{Duration, Instant};
 
 const TOKEN: &str = "kill-token";
 const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
-/// `cell serve`'s default watchdog (`--watchdog-ms 50`).
-const WATCHDOG: Duration = Duration::from_millis(50);
+/// The control program's watchdog (`--watchdog-ms`). Not the default 50 ms: on this shared
+/// 2-core machine serve itself is sometimes not scheduled for 50 ms, and the watchdog then
+/// (rightly) stops the job before the test kills anything.
+const WATCHDOG: Duration = Duration::from_millis(200);
 /// Deceleration of the control program's watchdog stop (`ControlConfig::stop_acc_j`), rad/s².
 const STOP_ACC: f64 = 4.0;
 
@@ -36,6 +39,8 @@ drivers::rtde_recipe! {
     struct Motion {
         actual_q: [f64; 6] = "actual_q",
         actual_qd: [f64; 6] = "actual_qd",
+        /// The control program's error code (`drivers::ur::control::error_code`).
+        script_error: i32 = "output_int_register_29",
     }
 }
 
@@ -95,7 +100,8 @@ impl Proc {
         let t0 = Instant::now();
         loop {
             let left = timeout.saturating_sub(t0.elapsed());
-            match self.lines.recv_timeout(left) {
+            // blocking: tell the runtime, so the test's RTDE reader keeps its worker
+            match tokio::task::block_in_place(|| self.lines.recv_timeout(left)) {
                 Ok(l) => {
                     if let Some(v) = f(&l) {
                         return v;
@@ -135,7 +141,7 @@ impl Proc {
                 self.name,
                 self.stderr()
             );
-            std::thread::sleep(Duration::from_millis(20));
+            tokio::task::block_in_place(|| std::thread::sleep(Duration::from_millis(20)));
         }
     }
 }
@@ -279,11 +285,26 @@ async fn serve_killed_mid_job_the_watchdog_stops_the_robot_and_the_restart_journ
         motion.wait_for(|s| s.data.actual_qd[0].abs() > 0.3),
     )
     .await
-    .unwrap_or_else(|_| panic!("the swing never moved; serve stderr:\n{}", serve1.stderr()))
+    .unwrap_or_else(|_| {
+        panic!(
+            "the swing never moved; journal:\n{}\nserve stderr:\n{}",
+            std::fs::read_to_string(journal.join("jobs.jsonl")).unwrap_or_default(),
+            serve1.stderr()
+        )
+    })
     .unwrap();
+    let j = http(api, "GET", &format!("/api/jobs/{id}"), None, "")
+        .await
+        .1;
+    assert!(
+        matches!(j["state"].as_str(), Some("started" | "stage")),
+        "the job ended before the kill: {j:#}"
+    );
 
     // SIGKILL: no shutdown code runs, the RTDE writes (and the watchdog register) just stop
-    let v = speed(&robot.latest().data);
+    let before = robot.latest().data;
+    assert_eq!(before.script_error, error_code::NONE, "{before:?}");
+    let v = speed(&before);
     let mut serve1 = serve1;
     serve1.child.kill().unwrap();
     let killed = Instant::now();
@@ -304,6 +325,26 @@ async fn serve_killed_mid_job_the_watchdog_stops_the_robot_and_the_restart_journ
     assert!(
         took < bound,
         "stopped {took:?} after the kill, bound {bound:?}"
+    );
+    // The emulated servoj settles on the last setpoint by itself within a few cycles; what
+    // makes the stop safe is the control program noticing the PC is gone: its watchdog (or
+    // its servo-setpoint freshness check, the same timeout, whichever the cycle sees first)
+    // kills the motion with stopj. Not before about the watchdog time (the last write may
+    // have gone out a few ms before the kill).
+    tokio::time::timeout(
+        Duration::from_secs(10),
+        motion.wait_for(|s| {
+            [error_code::WATCHDOG, error_code::SERVO_TIMEOUT].contains(&s.data.script_error)
+        }),
+    )
+    .await
+    .expect("the control program never reported the PC gone")
+    .unwrap();
+    let noticed = killed.elapsed();
+    eprintln!("the control program stopped the motion {noticed:?} after SIGKILL");
+    assert!(
+        noticed >= WATCHDOG / 2 && noticed < bound,
+        "noticed {noticed:?} after the kill, watchdog {WATCHDOG:?}, bound {bound:?}"
     );
     // ... and stays at rest: nothing else drives it
     let rest = robot.latest().data;
