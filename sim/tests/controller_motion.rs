@@ -250,6 +250,18 @@ fn contact_raises_protective_stop_and_pauses_the_program() {
     c.unlock_protective_stop().unwrap();
     assert_eq!(c.st.safety_mode, safety_mode::NORMAL);
     assert_eq!(c.st.runtime_state, runtime_state::PAUSED);
+    // the unlock does not resume the program's move: while the program stays paused the robot
+    // stays put (it used to carry on along the interrupted movej, back into the pillar)
+    for _ in 0..500 {
+        c.step();
+    }
+    assert_eq!(
+        c.st.actual_q, q,
+        "the robot moved while the program was paused"
+    );
+    assert_eq!(c.st.actual_qd, [0.0; 6]);
+    assert_eq!(c.st.safety_mode, safety_mode::NORMAL, "{:?}", c.messages);
+    assert_eq!(c.st.runtime_state, runtime_state::PAUSED);
     assert!(c.stop());
     c.submit_script("movej([0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0], a=2, v=1)\n")
         .unwrap();

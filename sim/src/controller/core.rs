@@ -554,7 +554,11 @@ impl Controller {
             self.in_secondary = false;
             self.secondary = secs;
         }
-        if can_move {
+        // A paused program's motion waits for `play` (which re-plans it from where the robot
+        // is): neither a dashboard `pause` nor unlocking a protective stop resumes it. Without
+        // this, an unlocked arm carried on along the interrupted move, back into the obstacle.
+        let paused = self.program.is_some() && self.st.runtime_state != runtime_state::PLAYING;
+        if can_move && !paused {
             self.step_motion();
             if !self.motion_running {
                 if let Some(m) = self.pending.take() {
