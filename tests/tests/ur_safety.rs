@@ -112,7 +112,6 @@ fn obstacle_monitor(q_start: &[f64; 6]) -> BoxContactMonitor {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "flaky since 2026-12-17 (failed 2 of 3 runs on the quiet 2-core machine, passed in the full run before): after the unlock the emulator does not reach safety mode NORMAL before the deadline, likely because the arm stopped still touching the pillar and the contact monitor stops it again; issue 5"]
 async fn protective_stop_on_contact_is_reported_and_recovered() {
     let q_start = [0.0, -1.2, 1.4, -1.6, -1.57, 0.0];
     let monitor = obstacle_monitor(&q_start);
