@@ -137,10 +137,16 @@ pub fn max_abs_diff(a: &[f64; 6], b: &[f64; 6]) -> f64 {
 }
 
 /// A TCP proxy on loopback that forwards to `target` and can cut every open connection
-/// (as a pulled cable or a crashed switch would). New connections are accepted after a cut.
+/// (as a crashed switch would: [`cut`](Self::cut), new connections are accepted at once), or
+/// cut them and refuse new ones for a while (as a pulled cable would:
+/// [`cut_for`](Self::cut_for)).
 pub struct CutProxy {
     pub addr: SocketAddr,
     cut: watch::Sender<u64>,
+    /// New connections are closed unanswered until then.
+    refuse_until: Arc<std::sync::Mutex<Option<Instant>>>,
+    /// Connections closed unanswered while refusing.
+    refused: Arc<std::sync::atomic::AtomicU64>,
     accept: tokio::task::JoinHandle<()>,
 }
 
@@ -150,8 +156,22 @@ impl CutProxy {
         let addr = l.local_addr().expect("proxy address");
         let (cut, rx) = watch::channel(0u64);
         let rx = Arc::new(rx);
+        let refuse_until: Arc<std::sync::Mutex<Option<Instant>>> = Default::default();
+        let refused: Arc<std::sync::atomic::AtomicU64> = Default::default();
+        let (until, count) = (refuse_until.clone(), refused.clone());
         let accept = tokio::spawn(async move {
             while let Ok((client, _)) = l.accept().await {
+                let refusing = until
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .is_some_and(|t| Instant::now() < t);
+                if refusing {
+                    // nothing behind the proxy answers: the client sees the connection close
+                    // before any reply (loopback cannot model a connect that never completes)
+                    count.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    drop(client);
+                    continue;
+                }
                 let mut rx = (*rx).clone();
                 rx.mark_unchanged();
                 tokio::spawn(async move {
@@ -171,12 +191,31 @@ impl CutProxy {
                 });
             }
         });
-        CutProxy { addr, cut, accept }
+        CutProxy {
+            addr,
+            cut,
+            refuse_until,
+            refused,
+            accept,
+        }
     }
 
-    /// Closes every connection open now.
+    /// Closes every connection open now; new connections are accepted at once.
     pub fn cut(&self) {
         self.cut.send_modify(|n| *n += 1);
+    }
+
+    /// Closes every connection open now and closes new ones unanswered for `d` (a pulled
+    /// cable, plugged back in after `d`).
+    pub fn cut_for(&self, d: Duration) {
+        // refuse first, so that a reconnect cannot slip in between the cut and the refusal
+        *self.refuse_until.lock().unwrap_or_else(|p| p.into_inner()) = Some(Instant::now() + d);
+        self.cut();
+    }
+
+    /// Connections closed unanswered while refusing, so far.
+    pub fn refused(&self) -> u64 {
+        self.refused.load(std::sync::atomic::Ordering::Relaxed)
     }
 }
 

@@ -102,8 +102,114 @@ async fn ready_supervised_reconnects_and_graceful_shutdown() {
     assert!(report.seconds < 5.0, "{report:?}");
 }
 
+/// The operator API's event stream (`GET /api/events`, server-sent events), read in the
+/// background from the moment it is open.
+struct EventTap {
+    text: std::sync::Arc<std::sync::Mutex<String>>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl EventTap {
+    /// Opens the stream and waits for its first event (the current status), so that every
+    /// event sent after this returns is seen.
+    async fn open(api: std::net::SocketAddr) -> EventTap {
+        use tokio::io::{AsyncReadExt, AsyncWriteExt};
+        let mut s = tokio::net::TcpStream::connect(api)
+            .await
+            .expect("API connects");
+        s.write_all(b"GET /api/events HTTP/1.1\r\nHost: x\r\nAccept: text/event-stream\r\n\r\n")
+            .await
+            .unwrap();
+        let text = std::sync::Arc::new(std::sync::Mutex::new(String::new()));
+        let sink = text.clone();
+        let task = tokio::spawn(async move {
+            let mut buf = [0u8; 8192];
+            while let Ok(n) = s.read(&mut buf).await {
+                if n == 0 {
+                    break;
+                }
+                sink.lock()
+                    .unwrap()
+                    .push_str(&String::from_utf8_lossy(&buf[..n]));
+            }
+        });
+        let tap = EventTap { text, task };
+        tap.wait_for(
+            "status",
+            Duration::from_secs(5),
+            "the first status event",
+            |_| true,
+        )
+        .await;
+        tap
+    }
+
+    /// The data of every `kind` event so far.
+    fn events(&self, kind: &str) -> Vec<Value> {
+        let text = self.text.lock().unwrap().clone();
+        let lines: Vec<&str> = text.lines().map(|l| l.trim_end_matches('\r')).collect();
+        let tag = format!("event: {kind}");
+        lines
+            .windows(2)
+            .filter(|w| w[0] == tag)
+            .filter_map(|w| w[1].strip_prefix("data: "))
+            .filter_map(|d| serde_json::from_str(d).ok())
+            .collect()
+    }
+
+    /// How many `kind` events so far match `f`.
+    fn count(&self, kind: &str, f: impl Fn(&Value) -> bool) -> usize {
+        self.events(kind).iter().filter(|e| f(e)).count()
+    }
+
+    /// Waits for the first `kind` event matching `f`, returns it.
+    async fn wait_for(
+        &self,
+        kind: &str,
+        timeout: Duration,
+        what: &str,
+        f: impl Fn(&Value) -> bool,
+    ) -> Value {
+        self.wait_nth(kind, 1, timeout, what, f).await
+    }
+
+    /// Waits for the `n`-th (1-based) `kind` event matching `f`, returns it.
+    async fn wait_nth(
+        &self,
+        kind: &str,
+        n: usize,
+        timeout: Duration,
+        what: &str,
+        f: impl Fn(&Value) -> bool,
+    ) -> Value {
+        let t0 = Instant::now();
+        loop {
+            if let Some(e) = self.events(kind).into_iter().filter(|e| f(e)).nth(n - 1) {
+                return e;
+            }
+            assert!(
+                t0.elapsed() < timeout,
+                "timed out after {timeout:?} waiting for a `{kind}` event: {what}; events so far: {:?}",
+                self.events(kind)
+            );
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    }
+}
+
+impl Drop for EventTap {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+fn rtde_reconnects(st: &Value) -> u64 {
+    st["connections"]["rtde"]["reconnects"]
+        .as_u64()
+        .unwrap_or(0)
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "fails: the supervisor does not report the RTDE cut within 5 s (issue 11, open)"]
 async fn rtde_cut_while_idle_is_a_fault_then_reconnects_to_ready() {
     let dir = scratch("serve-rtde-cut");
     let cell = demo_cell_in(&dir, |t| t);
@@ -135,8 +241,45 @@ async fn rtde_cut_while_idle_is_a_fault_then_reconnects_to_ready() {
     .await
     .expect("serve starts through the proxy");
     assert!(s.ready_after().is_some(), "{:#}", s.status());
+    assert_eq!(rtde_reconnects(&s.status()), 0);
+    let tap = EventTap::open(s.api_addr()).await;
 
+    // A short drop (a switch glitch): the client reconnects after its first backoff (50 ms),
+    // often before the supervisor's next 100 ms look. It is still reported and counted.
     proxy.cut();
+    wait_status(
+        &s,
+        Duration::from_secs(10),
+        "short RTDE drop reported",
+        |st| {
+            st["state"] == "ready"
+                && rtde_reconnects(st) >= 1
+                && st["connections"]["rtde"]["last_loss"]["message"]
+                    .as_str()
+                    .is_some_and(|m| m.contains("re-established"))
+        },
+    )
+    .await;
+    let short = rtde_reconnects(&s.status());
+    let e = tap
+        .wait_for("log", Duration::from_secs(5), "RTDE re-established", |e| {
+            e["connection"] == "rtde"
+                && e["message"]
+                    .as_str()
+                    .unwrap_or("")
+                    .contains("re-established")
+        })
+        .await;
+    assert!(e["reconnects"].as_u64() >= Some(1), "{e}");
+
+    // A pulled cable, plugged back in after 1.5 s: new connections are closed unanswered
+    // meanwhile, so the fault lasts and must be seen.
+    let is_lost = |e: &Value| {
+        e["connection"] == "rtde" && e["message"].as_str().unwrap_or("").contains("lost:")
+    };
+    let lost_before = tap.count("log", is_lost);
+    proxy.cut_for(Duration::from_millis(1500));
+    let t_cut = Instant::now();
     wait_status(&s, Duration::from_secs(5), "RTDE fault", |st| {
         st["state"] == "fault" && st["detail"].as_str().unwrap_or("").starts_with("RTDE")
     })
@@ -148,10 +291,46 @@ async fn rtde_cut_while_idle_is_a_fault_then_reconnects_to_ready() {
     });
     assert!(matches!(r, Err(JobControlError::NotReady(_))), "{r:?}");
     assert_eq!(s.journal().lock().unwrap().jobs().count(), 0);
-    // the RTDE client reconnects with backoff; the supervisor sees the cell ready again
+    tap.wait_nth(
+        "log",
+        lost_before + 1,
+        Duration::from_secs(5),
+        "RTDE lost by the pulled cable",
+        is_lost,
+    )
+    .await;
+    // the RTDE client reconnects with backoff once the cable is back; the supervisor sees the
+    // cell ready again
     wait_status(&s, Duration::from_secs(10), "ready after reconnect", |st| {
-        st["state"] == "ready" && st["connections"]["rtde"]["reconnects"].as_u64() >= Some(1)
+        st["state"] == "ready" && rtde_reconnects(st) > short
     })
+    .await;
+    assert!(
+        t_cut.elapsed() >= Duration::from_millis(1400),
+        "ready again {:?} after a 1.5 s outage",
+        t_cut.elapsed()
+    );
+    assert!(
+        proxy.refused() >= 1,
+        "the client tried while the cable was out"
+    );
+    let st = s.status();
+    assert_eq!(
+        st["connections"]["rtde"]["last_loss"]["seen_down"], true,
+        "{st:#}"
+    );
+    tap.wait_for(
+        "log",
+        Duration::from_secs(5),
+        "RTDE re-established after the outage",
+        |e| {
+            e["connection"] == "rtde"
+                && e["message"]
+                    .as_str()
+                    .unwrap_or("")
+                    .contains("re-established (once) after: reconnecting")
+        },
+    )
     .await;
     let report = s.shutdown("test").await;
     assert!(report.robot_stopped);

@@ -3,7 +3,14 @@
 //! the cell status the API and page show.
 //!
 //! - RTDE: the client reconnects by itself (`drivers::ur::rtde`); the supervisor reports its
-//!   link state and reconnect count.
+//!   link state and reconnect count. The client's reconnect counter is compared every tick, so
+//!   a drop that was over before the supervisor sampled the link (the client can reconnect
+//!   within one 100 ms tick) is still reported: a `log` event on the event stream and
+//!   `connections.rtde.last_loss` in the status. Such a drop does not put the cell in `fault`
+//!   after the fact: when the supervisor learns of it the link is up again with a fresh
+//!   handshake, so there is nothing left to refuse jobs for; a job that ran across it is failed
+//!   by the runner, and a watchdog stop it latched in the control program is cleared by the
+//!   runner before the next job.
 //! - Control program: when RTDE is up, the robot RUNNING, no protective stop and no job
 //!   running, but the program is not running (the controller restarted, someone pressed stop
 //!   on the pendant), the supervisor sends it again.
@@ -27,7 +34,7 @@ use serde::Serialize;
 use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use tokio::sync::{broadcast, watch};
 
 /// One connection's state.
@@ -37,6 +44,20 @@ pub struct Link {
     pub detail: String,
     /// Times it was re-established after a loss.
     pub reconnects: u64,
+    /// The most recent loss, kept after the link is back (RTDE only so far).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub last_loss: Option<LinkLoss>,
+}
+
+/// A connection loss as the supervisor noticed it.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct LinkLoss {
+    /// When the supervisor noticed it (seconds since the UNIX epoch).
+    pub at_unix_s: f64,
+    /// Whether a supervisor tick saw the link down; `false`: the client had already
+    /// reconnected when the supervisor looked.
+    pub seen_down: bool,
+    pub message: String,
 }
 
 impl Link {
@@ -45,6 +66,13 @@ impl Link {
             up: false,
             detail: detail.into(),
             reconnects: 0,
+            last_loss: None,
+        }
+    }
+    fn up(detail: impl Into<String>) -> Link {
+        Link {
+            up: true,
+            ..Link::new(detail)
         }
     }
     fn set(&mut self, up: bool, detail: impl Into<String>) {
@@ -78,21 +106,9 @@ impl Health {
         calibration: Option<String>,
     ) -> Health {
         Health {
-            dashboard: Link {
-                up: true,
-                detail: controller.dashboard.clone(),
-                reconnects: 0,
-            },
-            rtde: Link {
-                up: true,
-                detail: controller.rtde.clone(),
-                reconnects: 0,
-            },
-            control_program: Link {
-                up: true,
-                detail: "running".into(),
-                reconnects: 0,
-            },
+            dashboard: Link::up(controller.dashboard.clone()),
+            rtde: Link::up(controller.rtde.clone()),
+            control_program: Link::up("running"),
             sensors: sensors
                 .iter()
                 .map(|s| (s.name.clone(), Link::new("connecting")))
@@ -104,6 +120,81 @@ impl Health {
             calibration,
             robot: None,
         }
+    }
+
+    /// Updates the RTDE link from one look at the client: its link state, whether its reader
+    /// is connected, and its reconnect counter. `seen` is the counter at the previous look.
+    /// Returns a message when the link went down or was re-established since then, for the
+    /// log and the event stream. A counter that advanced is a loss even when no look saw the
+    /// link down: the client reconnects by itself, often faster than one supervisor tick.
+    pub fn observe_rtde(
+        &mut self,
+        addr: &str,
+        link: &LinkState,
+        connected: bool,
+        reconnects: u64,
+        seen: &mut u64,
+    ) -> Vec<String> {
+        let was_up = self.rtde.up;
+        let before = self.rtde.detail.clone();
+        match link {
+            LinkState::Connected { .. } if connected => {
+                self.rtde.up = true;
+                self.rtde.detail = addr.to_string();
+            }
+            // the reader has just lost the connection and not yet published it
+            LinkState::Connected { .. } => {
+                self.rtde.up = false;
+                self.rtde.detail = "lost (reconnecting)".into();
+            }
+            LinkState::Reconnecting { attempt, error } => {
+                self.rtde.up = false;
+                self.rtde.detail = format!("reconnecting (attempt {attempt}): {error}");
+            }
+            LinkState::Closed { error } => {
+                self.rtde.up = false;
+                self.rtde.detail = format!("closed: {error}");
+            }
+        }
+        self.rtde.reconnects = reconnects;
+        let up = self.rtde.up;
+        let mut out = Vec::new();
+        if was_up && !up {
+            let message = format!("RTDE link to {addr} lost: {}", self.rtde.detail);
+            self.rtde.last_loss = Some(LinkLoss {
+                at_unix_s: unix_now(),
+                seen_down: true,
+                message: message.clone(),
+            });
+            out.push(message);
+        }
+        // Counted only once the link is seen up: the client counts a reconnect when the
+        // handshake succeeds, a moment before it publishes the link as connected.
+        let new = reconnects.saturating_sub(*seen);
+        if up && new > 0 {
+            *seen = reconnects;
+            let times = if new == 1 {
+                "once".to_string()
+            } else {
+                format!("{new} times")
+            };
+            let message = if was_up {
+                format!(
+                    "RTDE link to {addr} was lost and re-established ({times}) between two supervisor checks; {reconnects} reconnect(s) since start"
+                )
+            } else {
+                format!(
+                    "RTDE link to {addr} re-established ({times}) after: {before}; {reconnects} reconnect(s) since start"
+                )
+            };
+            self.rtde.last_loss = Some(LinkLoss {
+                at_unix_s: unix_now(),
+                seen_down: !was_up,
+                message: message.clone(),
+            });
+            out.push(message);
+        }
+        out
     }
 
     /// Why no job can start now, `None` when the cell is ready.
@@ -222,6 +313,13 @@ impl Retry {
     }
 }
 
+fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
 fn lock(h: &Mutex<Health>) -> std::sync::MutexGuard<'_, Health> {
     h.lock().unwrap_or_else(|p| p.into_inner())
 }
@@ -247,6 +345,8 @@ pub async fn supervise(
     let mut peripheral_retry: Vec<Retry> = peripherals.iter().map(|_| Retry::new()).collect();
     let mut last_slow = Instant::now() - Duration::from_secs(10);
     let mut last_state = (String::new(), String::new());
+    // reconnects the client had made when the supervisor last looked
+    let mut rtde_seen = control.rtde().stats().reconnects;
     let mut tick = tokio::time::interval(Duration::from_millis(100));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
     loop {
@@ -261,24 +361,16 @@ pub async fn supervise(
         let link = control.rtde().link().borrow().clone();
         let connected = control.rtde().is_connected();
         let st = control.status();
+        let reconnects = control.rtde().stats().reconnects;
         {
             let mut h = lock(&health);
-            match &link {
-                LinkState::Connected { .. } if connected => {
-                    let n = control.rtde().stats().reconnects;
-                    h.rtde.up = true;
-                    h.rtde.detail = addrs.rtde.clone();
-                    h.rtde.reconnects = n;
-                }
-                LinkState::Connected { .. } => h.rtde.up = false,
-                LinkState::Reconnecting { attempt, error } => {
-                    h.rtde.up = false;
-                    h.rtde.detail = format!("reconnecting (attempt {attempt}): {error}");
-                }
-                LinkState::Closed { error } => {
-                    h.rtde.up = false;
-                    h.rtde.detail = format!("closed: {error}");
-                }
+            for message in h.observe_rtde(&addrs.rtde, &link, connected, reconnects, &mut rtde_seen)
+            {
+                tracing::warn!(target: "serve", "{message}");
+                let _ = events.send(event(
+                    "log",
+                    json!({ "message": message, "connection": "rtde", "reconnects": reconnects }),
+                ));
             }
             h.robot = connected.then_some(st);
             if connected {
@@ -446,5 +538,112 @@ mod tests {
         let mut p = Link::new("connecting");
         p.set(true, "up");
         assert_eq!(p.reconnects, 0, "the first connect is not a reconnect");
+    }
+
+    fn rtde_up() -> LinkState {
+        LinkState::Connected {
+            protocol: drivers::ur::rtde::ProtocolVersion::V2,
+            controller: drivers::ur::rtde::ControllerVersion {
+                major: 5,
+                minor: 15,
+                bugfix: 0,
+                build: 0,
+            },
+        }
+    }
+
+    #[test]
+    fn an_rtde_drop_no_tick_saw_is_still_reported_and_counted() {
+        let addrs = ControllerAddrs {
+            dashboard: "d".into(),
+            rtde: "r:30004".into(),
+            script: "s".into(),
+        };
+        let mut h = Health::new(&addrs, &[], &[], None);
+        let mut seen = 0;
+        // steady: nothing to say
+        assert!(h
+            .observe_rtde("r:30004", &rtde_up(), true, 0, &mut seen)
+            .is_empty());
+        assert_eq!(h.rtde.last_loss, None);
+        // the client lost the link and reconnected between two looks: connected both times,
+        // only its counter moved
+        let said = h.observe_rtde("r:30004", &rtde_up(), true, 1, &mut seen);
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(
+            said[0].contains("lost and re-established") && said[0].contains("r:30004"),
+            "{said:?}"
+        );
+        assert_eq!(seen, 1);
+        assert_eq!(h.rtde.reconnects, 1);
+        let loss = h
+            .rtde
+            .last_loss
+            .clone()
+            .expect("the loss is kept in the status");
+        assert!(!loss.seen_down);
+        assert!(loss.at_unix_s > 0.0);
+        // the link is up again: the cell is ready, the loss is shown
+        let d = h.document(None);
+        assert_eq!(d["state"], "ready", "{d}");
+        assert_eq!(d["connections"]["rtde"]["reconnects"], 1);
+        assert_eq!(d["connections"]["rtde"]["last_loss"]["seen_down"], false);
+        // reported once, not on every later tick
+        assert!(h
+            .observe_rtde("r:30004", &rtde_up(), true, 1, &mut seen)
+            .is_empty());
+    }
+
+    #[test]
+    fn an_rtde_drop_a_tick_saw_is_a_fault_until_it_is_re_established() {
+        let addrs = ControllerAddrs {
+            dashboard: "d".into(),
+            rtde: "r:30004".into(),
+            script: "s".into(),
+        };
+        let mut h = Health::new(&addrs, &[], &[], None);
+        let mut seen = 0;
+        let down = LinkState::Reconnecting {
+            attempt: 2,
+            error: "connection refused".into(),
+        };
+        let said = h.observe_rtde("r:30004", &down, false, 0, &mut seen);
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(said[0].starts_with("RTDE link to r:30004 lost: reconnecting (attempt 2)"));
+        let d = h.document(None);
+        assert_eq!(d["state"], "fault");
+        assert!(d["detail"]
+            .as_str()
+            .unwrap()
+            .starts_with("RTDE: reconnecting"));
+        // still down on the next look: not said again
+        assert!(h
+            .observe_rtde("r:30004", &down, false, 0, &mut seen)
+            .is_empty());
+        let said = h.observe_rtde("r:30004", &rtde_up(), true, 1, &mut seen);
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(
+            said[0].contains(
+                "re-established (once) after: reconnecting (attempt 2): connection refused"
+            ),
+            "{said:?}"
+        );
+        assert!(h.rtde.last_loss.as_ref().unwrap().seen_down);
+        assert_eq!(h.document(None)["state"], "ready");
+        // connected but the reader already lost it (not yet published): down
+        let said = h.observe_rtde("r:30004", &rtde_up(), false, 1, &mut seen);
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(said[0].contains("lost: lost (reconnecting)"), "{said:?}");
+        assert_eq!(h.document(None)["state"], "fault");
+        // the handshake succeeded (counted) but the link is not published yet: still down,
+        // the reconnect is reported once it is seen up
+        assert!(h
+            .observe_rtde("r:30004", &down, false, 2, &mut seen)
+            .is_empty());
+        assert_eq!(seen, 1);
+        let said = h.observe_rtde("r:30004", &rtde_up(), true, 2, &mut seen);
+        assert_eq!(said.len(), 1, "{said:?}");
+        assert!(said[0].contains("re-established (once)"), "{said:?}");
+        assert_eq!((seen, h.rtde.reconnects), (2, 2));
     }
 }
