@@ -256,7 +256,7 @@ pub fn certify(
     let certified = gap <= 1e-7 + 1e-5 * local_cost;
     // The certified minimiser: the polished rotation when certified, else the SDP's rotation.
     let global = if certified { polished } else { r_sdp };
-    let dev = UnitQuaternion::from_matrix(&(rmat(x).transpose() * global))
+    let dev = crate::se3::rot_from_matrix(&(rmat(x).transpose() * global))
         .angle()
         .to_degrees();
     Ok(Certificate {

@@ -18,6 +18,22 @@ use std::fmt;
 /// Tolerance on the orthonormality of a rotation matrix read from a file.
 const MATRIX_ORTHONORMAL_TOL: f64 = 1e-6;
 
+/// The rotation nearest to `m` (Frobenius norm, determinant +1), by SVD.
+///
+/// Why not `UnitQuaternion::from_matrix`: nalgebra's iteration starts at the identity and stops
+/// at it when `m` is an exact half turn whose axis terms cancel (for example a camera looking
+/// straight down built from basis vectors, or a matrix file of a 180° turn): it then returns the
+/// identity, off by 180°, without an error.
+pub fn rotation_from_matrix(m: &Matrix3<f64>) -> UnitQuaternion<f64> {
+    let svd = m.svd(true, true);
+    let (Some(u), Some(v_t)) = (svd.u, svd.v_t) else {
+        return UnitQuaternion::identity();
+    };
+    let d = (u * v_t).determinant().signum();
+    let r = u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * v_t;
+    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(r))
+}
+
 /// A rigid transform (rotation and translation, metres).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose(pub Isometry3<f64>);
@@ -118,7 +134,7 @@ impl Pose {
                 err.max((r.determinant() - 1.0).abs()),
             ));
         }
-        let rotation = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
+        let rotation = rotation_from_matrix(&r);
         Ok(Pose(Isometry3::from_parts(
             Translation3::new(rows[0][3], rows[1][3], rows[2][3]),
             rotation,
@@ -292,6 +308,45 @@ impl<'de> Deserialize<'de> for Pose {
 mod tests {
     use super::*;
 
+
+    /// A camera looking down and toward -y, x axis along -x: an exact half turn whose
+    /// iteration terms cancel, the case where nalgebra's `from_matrix` returns the identity.
+    fn half_turn_look_down() -> Matrix3<f64> {
+        let z = Vector3::new(0.0, -0.25, -0.55).normalize();
+        let x = -Vector3::x();
+        let y = z.cross(&x);
+        Matrix3::from_columns(&[x, y, z])
+    }
+
+    #[test]
+    fn rotation_from_matrix_is_exact_on_half_turns_and_projects_noise() {
+        let m = half_turn_look_down();
+        let q = rotation_from_matrix(&m);
+        assert!((q.to_rotation_matrix().matrix() - m).abs().max() < 1e-12);
+        assert!((q.angle() - std::f64::consts::PI).abs() < 1e-9, "{}", q.angle());
+        for (i, axis) in [Vector3::x(), Vector3::new(1.0, 2.0, 3.0)]
+            .into_iter()
+            .enumerate()
+        {
+            let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), 2.0 + i as f64);
+            let noisy = r.matrix() + Matrix3::from_element(1e-8);
+            let q = rotation_from_matrix(&noisy);
+            assert!(q.angle_to(&UnitQuaternion::from_rotation_matrix(&r)) < 1e-7);
+        }
+    }
+
+    #[test]
+    fn a_half_turn_matrix_file_reads_as_the_half_turn() {
+        let m = half_turn_look_down();
+        let rows = [
+            [m[(0, 0)], m[(0, 1)], m[(0, 2)], 0.1],
+            [m[(1, 0)], m[(1, 1)], m[(1, 2)], -0.8],
+            [m[(2, 0)], m[(2, 1)], m[(2, 2)], 0.66],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        let p = Pose::from_matrix_rows(&rows).unwrap();
+        assert!((p.matrix().fixed_view::<3, 3>(0, 0) - m).abs().max() < 1e-12);
+    }
     fn close(a: &Pose, b: &Pose) -> bool {
         let (dt, dr) = a.error_to(b);
         dt < 1e-12 && dr < 1e-9

@@ -7,7 +7,7 @@
 use super::icp::{kabsch_rotation, Model, Target};
 use super::kdtree::KdTree3;
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
-use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
@@ -210,7 +210,7 @@ fn fit(src: &[Vector3<f64>], dst: &[Vector3<f64>]) -> Option<Isometry3<f64>> {
     let r = kabsch_rotation(&h)?;
     Some(Isometry3::from_parts(
         Translation3::from(md - r * ms),
-        UnitQuaternion::from_matrix(&r),
+        cell_types::pose::rotation_from_matrix(&r),
     ))
 }
 

@@ -417,7 +417,7 @@ fn step(
             let tr = mq - r * mp;
             Some(Isometry3::from_parts(
                 Translation3::from(tr),
-                UnitQuaternion::from_matrix(&r),
+                cell_types::pose::rotation_from_matrix(&r),
             ))
         }
         Method::PointToPlane | Method::Generalized => {
