@@ -121,3 +121,53 @@ fn bad_files_exit_1_naming_file_and_problem() {
         assert!(err.contains(what), "{err}");
     }
 }
+
+#[test]
+fn crop_takes_negative_comma_separated_corners_and_rejects_bad_boxes() {
+    let (model, scene, truth) = fixture();
+    let init = truth * Isometry3::new(Vector3::new(0.01, -0.01, 0.005), Vector3::z() * 0.05);
+    let init_path = tmp("init_crop.json");
+    std::fs::write(&init_path, serde_json::to_string(&Pose(init)).unwrap()).unwrap();
+    // a 0.5 m box around the part (camera frame: x and y of the part are small, some negative)
+    let c = truth.translation.vector;
+    let crop = format!(
+        "--crop={},{},{},{},{},{}",
+        c.x - 0.25,
+        c.y - 0.25,
+        c.z - 0.25,
+        c.x + 0.25,
+        c.y + 0.25,
+        c.z + 0.25
+    );
+    assert!(crop.contains("=-") || crop.contains(",-"), "{crop}");
+    let base = [
+        "pose",
+        "localize",
+        "--model",
+        &model,
+        "--scene",
+        &scene,
+        "--voxel",
+        "0.0015",
+        "--spacing",
+        "0.0015",
+        "--init",
+        init_path.to_str().unwrap(),
+        "--json",
+    ];
+    let with = |extra: &str| {
+        let mut a: Vec<&str> = base.to_vec();
+        a.push(extra);
+        run(&a)
+    };
+    let (code, out, err) = with(&crop);
+    assert_eq!(code, 0, "{err}");
+    let doc: Value = serde_json::from_str(&out).unwrap();
+    let (dt, _) = pose_error(&pose_of(&doc), &truth);
+    assert!(dt < 0.0005, "{dt}");
+    for bad in ["--crop=-0.1,0,0,0.1,0.1", "--crop=0.1,0,0,-0.1,0.1,0.1"] {
+        let (code, _, err) = with(bad);
+        assert_ne!(code, 0, "{bad}");
+        assert!(err.contains("--crop"), "{bad}: {err}");
+    }
+}

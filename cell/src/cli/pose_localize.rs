@@ -39,8 +39,9 @@ pub struct LocalizeArgs {
     /// Model sample spacing (m).
     #[arg(long, default_value_t = 0.002)]
     pub spacing: f64,
-    /// Axis-aligned crop box in the scene frame: xmin,ymin,zmin,xmax,ymax,zmax (m).
-    #[arg(long, value_delimiter = ',', num_args = 6)]
+    /// Axis-aligned crop box in the scene frame: xmin,ymin,zmin,xmax,ymax,zmax (m), e.g.
+    /// `--crop=-0.3,-0.3,0.01,0.3,0.3,0.5` (with `=` when the first value is negative).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true)]
     pub crop: Option<Vec<f64>>,
     /// Sensor pose T_scene_camera (pose file); identity (scene in the camera frame) without it.
     #[arg(long)]
@@ -154,6 +155,11 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
         ..SceneConfig::default()
     };
     if let Some(c) = &args.crop {
+        if c.len() != 6 || c.iter().any(|v| !v.is_finite()) || (0..3).any(|k| c[k] > c[k + 3]) {
+            anyhow::bail!(
+                "--crop: need six finite numbers xmin,ymin,zmin,xmax,ymax,zmax (m) with each min <= max, got {c:?}"
+            );
+        }
         scfg.crop = Some(CropBox::aligned([c[0], c[1], c[2]], [c[3], c[4], c[5]]));
     }
     if let Some(p) = &args.camera_pose {
