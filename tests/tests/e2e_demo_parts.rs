@@ -7,7 +7,7 @@
 use cell::demo::{run, DemoOptions, BAR_PATH_MM};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "not met yet: the demo's jobs fail (see cell/tests/cli_demo.rs); run with --ignored"]
+#[ignore = "not met yet: the plate and door jobs are not localized within the bars (see cell/tests/cli_demo.rs); run with --ignored"]
 async fn every_demo_part_follows_its_true_path_within_a_millimetre() {
     let mut worst: Vec<String> = Vec::new();
     for seed in [11u64, 12, 13] {

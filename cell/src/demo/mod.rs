@@ -314,12 +314,13 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             .parts
             .get(part)
             .ok_or_else(|| anyhow!("ground truth has no part `{part}`"))?;
-        let placement = cell
+        let sim_placement = cell
             .sim
             .as_ref()
-            .and_then(|s| s.part_placement.iter().find(|p| &p.part == part))
-            .map(|p| *p.around.iso())
-            .unwrap_or(*truth.iso());
+            .and_then(|s| s.part_placement.iter().find(|p| &p.part == part));
+        let placement = sim_placement.map_or(*truth.iso(), |p| *p.around.iso());
+        let spread = sim_placement.map(|p| p.spread.clone()).unwrap_or_default();
+        let crop = work_volume(&cell, part, &placement, &spread)?;
         let view = capture_view(
             &planning.0,
             &ctx_ik(&cell)?,
@@ -345,7 +346,7 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             error: None,
             pass: false,
         };
-        let (q_capture, crop) = match view {
+        let q_capture = match view {
             Ok(v) => v,
             Err(e) => {
                 result.error = Some(format!("no capture view: {e}"));
@@ -597,18 +598,75 @@ fn look_at(eye: Vector3<f64>, target: Vector3<f64>, roll: f64) -> Option<Isometr
     let x = x0 * roll.cos() + y0 * roll.sin();
     let y = z.cross(&x);
     let m = nalgebra::Matrix3::from_columns(&[x, y, z]);
-    let r = UnitQuaternion::from_matrix(&m);
+    let r = cell_types::pose::rotation_from_matrix(&m);
     Some(Isometry3::from_parts(Translation3::from(eye), r))
 }
 
-/// Joints to capture `placement` (nominal `T_base_part`) from, and the work volume to crop.
+/// The work volume (`base_link` min and max corners) the part can occupy: its mesh bounds at the
+/// nominal placement turned through the placement's yaw spread, widened by the translation
+/// spread and 20 mm, from 4 mm above its lowest point (the deck it rests on, and anything lying
+/// on it, stays out) to 30 mm above its highest. A neighbouring part on the same cart stays out
+/// of the volume, where a crop of fixed size would hand global registration the wrong part.
+fn work_volume(
+    cell: &CellDescription,
+    part: &str,
+    placement: &Isometry3<f64>,
+    spread: &cell_types::cell::Spread,
+) -> anyhow::Result<[f64; 6]> {
+    let p = cell
+        .part(part)
+        .ok_or_else(|| anyhow!("{}: no part `{part}`", cell.path.display()))?;
+    let mesh = crate::pose::io::read_mesh(&p.mesh, 1.0)
+        .map_err(|e| anyhow!("{}: {e}", p.mesh.display()))?;
+    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for v in &mesh.vertices {
+        for k in 0..3 {
+            lo[k] = lo[k].min(v[k]);
+            hi[k] = hi[k].max(v[k]);
+        }
+    }
+    if !lo.iter().chain(&hi).all(|v| v.is_finite()) {
+        bail!("{}: the mesh has no finite vertices", p.mesh.display());
+    }
+    let (mut wlo, mut whi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+    for step in 0..=8 {
+        let yaw = spread.yaw * (step as f64 / 4.0 - 1.0);
+        let turned = Isometry3::from_parts(
+            placement.translation,
+            UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw) * placement.rotation,
+        );
+        for c in 0..8 {
+            let corner = Point3::new(
+                if c & 1 == 0 { lo[0] } else { hi[0] },
+                if c & 2 == 0 { lo[1] } else { hi[1] },
+                if c & 4 == 0 { lo[2] } else { hi[2] },
+            );
+            let w = turned * corner;
+            for k in 0..3 {
+                wlo[k] = wlo[k].min(w[k]);
+                whi[k] = whi[k].max(w[k]);
+            }
+        }
+    }
+    let margin = |k: usize| spread.translation[k] + 0.02;
+    Ok([
+        wlo[0] - margin(0),
+        wlo[1] - margin(1),
+        wlo[2] - spread.translation[2] + 0.004,
+        whi[0] + margin(0),
+        whi[1] + margin(1),
+        whi[2] + spread.translation[2] + 0.03,
+    ])
+}
+
+/// Joints to capture `placement` (nominal `T_base_part`) from.
 fn capture_view(
     scene: &Scene,
     ik: &programs::robot::UrIk,
     placement: &Isometry3<f64>,
     t_flange_camera: &Isometry3<f64>,
     q_from: &[f64; 6],
-) -> anyhow::Result<([f64; 6], [f64; 6])> {
+) -> anyhow::Result<[f64; 6]> {
     let p = placement.translation.vector;
     let target = p + Vector3::new(0.0, 0.0, 0.05);
     let horizontal = Vector3::new(-p.x, -p.y, 0.0);
@@ -640,11 +698,7 @@ fn capture_view(
             sols.sort_by(|a, b| dist(a).total_cmp(&dist(b)));
             for q in sols.iter().take(4) {
                 match joint_motion_collision(scene, q_from, q, 0.01) {
-                    None => {
-                        let lo = p - Vector3::new(0.45, 0.45, -0.004);
-                        let hi = p + Vector3::new(0.45, 0.45, 0.5);
-                        return Ok((*q, [lo.x, lo.y, lo.z, hi.x, hi.y, hi.z]));
-                    }
+                    None => return Ok(*q),
                     Some(m) => why.push(format!("back {back} up {up} roll {roll_deg}: {m}")),
                 }
             }
