@@ -80,12 +80,17 @@ async fn start_job(s: &Service, program: &str) -> String {
     r["id"].as_str().unwrap().to_string()
 }
 
-/// Polls `GET /api/jobs/ID` until the job has ended; returns it.
+/// Polls `GET /api/jobs/ID` until the job has ended, then until the runner has finished with it
+/// (after a failed or aborted job it still checks that the robot is at rest, and refuses a new
+/// job until then, as an operator client sees in the status `job` field); returns the job.
 async fn wait_job_end(s: &Service, id: &str, timeout: Duration) -> Value {
     let t0 = Instant::now();
     loop {
         let (code, j) = http(s.api_addr(), "GET", &format!("/api/jobs/{id}"), None, "").await;
-        if code == 200 && !matches!(j["state"].as_str(), Some("started" | "stage")) {
+        if code == 200
+            && !matches!(j["state"].as_str(), Some("started" | "stage"))
+            && s.jobs().running().as_deref() != Some(id)
+        {
             return j;
         }
         assert!(
