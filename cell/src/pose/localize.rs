@@ -120,14 +120,7 @@ pub fn prepare_scene(
     Ok(PreparedScene {
         cloud: c,
         target,
-        view: View {
-            crop: cfg.crop.clone(),
-            field_of_view: cfg
-                .view
-                .field_of_view
-                .or_else(|| super::visibility::field_of_view_of(cloud, &cfg.view.t_scene_camera)),
-            ..cfg.view.clone()
-        },
+        view: cfg.view.clone(),
         depth: depth_map(cloud, &cfg.view, cfg.voxel),
     })
 }

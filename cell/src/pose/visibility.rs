@@ -17,16 +17,6 @@ pub struct View {
     /// A point is hidden when it lies more than this (m) behind the front-most point of its bin;
     /// `None` picks three sample spacings.
     pub depth_tolerance: Option<f64>,
-    /// The work volume the scene was cropped to (scene frame): a model point outside it cannot
-    /// have a scene match, so it is not counted as visible. Without this a part whose lower
-    /// edges the crop cuts off (a thin plate just above the deck) would have its edge points
-    /// pull ICP sideways and lower its fitness.
-    pub crop: Option<crate::pose::filter::CropBox>,
-    /// The sensor's field of view as bounds of the normalised image coordinates
-    /// `[x/z min, x/z max, y/z min, y/z max]` (camera frame): a model point outside the image
-    /// cannot be measured. Without it a part larger than the image (a door seen from 0.6 m)
-    /// counts its unseen area against its fitness.
-    pub field_of_view: Option<[f64; 4]>,
 }
 
 impl Default for View {
@@ -35,8 +25,6 @@ impl Default for View {
             t_scene_camera: Isometry3::identity(),
             bin: None,
             depth_tolerance: None,
-            crop: None,
-            field_of_view: None,
         }
     }
 }
@@ -47,25 +35,6 @@ impl View {
         let t = self.t_scene_camera.translation.vector;
         [t.x, t.y, t.z]
     }
-}
-
-/// The angular extent (normalised image coordinates `[x/z min, x/z max, y/z min, y/z max]`) of
-/// the valid points of `cloud` (scene frame) seen from `t_scene_camera`; `None` without any.
-pub fn field_of_view_of(
-    cloud: &cell_types::PointCloud,
-    t_scene_camera: &Isometry3<f64>,
-) -> Option<[f64; 4]> {
-    let t_camera_scene = t_scene_camera.inverse();
-    let b = cloud
-        .points
-        .par_iter()
-        .filter(|p| p.iter().all(|v| v.is_finite()))
-        .filter_map(|p| {
-            let c = t_camera_scene * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            (c.z > 1e-6).then(|| [c.x / c.z, c.x / c.z, c.y / c.z, c.y / c.z])
-        })
-        .reduce_with(|a, b| [a[0].min(b[0]), a[1].max(b[1]), a[2].min(b[2]), a[3].max(b[3])])?;
-    Some(b)
 }
 
 /// Indices of the model points (with normals `normals`, frame `model`) visible from `view` when
@@ -83,23 +52,7 @@ pub fn visible_points(
         .par_iter()
         .zip(normals.par_iter())
         .map(|(p, n)| {
-            let pm = Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
-            if let Some(c) = &view.crop {
-                let ps = t_scene_model * pm;
-                if !c.contains(&[ps.x as f32, ps.y as f32, ps.z as f32]) {
-                    return None;
-                }
-            }
-            let pc = t_camera_model * pm;
-            if let Some([x0, x1, y0, y1]) = view.field_of_view {
-                if pc.z <= 1e-6 {
-                    return None;
-                }
-                let (u, v) = (pc.x / pc.z, pc.y / pc.z);
-                if u < x0 || u > x1 || v < y0 || v > y1 {
-                    return None;
-                }
-            }
+            let pc = t_camera_model * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
             let nc = t_camera_model.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
             (pc.z > 1e-6 && nc.dot(&pc.coords) < 0.0).then_some(pc.coords)
         })
@@ -159,53 +112,5 @@ mod tests {
         let vis = visible_points(&pts, &nrm, 0.001, &Isometry3::identity(), &View::default());
         assert_eq!(vis.len(), 400);
         assert!(vis.iter().all(|&i| i % 3 == 0));
-    }
-
-    #[test]
-    fn points_outside_the_crop_are_not_visible() {
-        // A 20 × 20 mm square facing the camera at z = 0.5, placed 5 mm to +x in the scene;
-        // the crop keeps scene x >= 0 only: the model columns at model x < -5 mm fall outside.
-        let mut pts = Vec::new();
-        let mut nrm = Vec::new();
-        for i in 0..20 {
-            for j in 0..20 {
-                pts.push([i as f32 * 0.001 - 0.0095, j as f32 * 0.001 - 0.0095, 0.5]);
-                nrm.push([0.0, 0.0, -1.0]);
-            }
-        }
-        let t = Isometry3::translation(0.005, 0.0, 0.0);
-        let view = View {
-            crop: Some(crate::pose::filter::CropBox::aligned(
-                [0.0, -1.0, 0.0],
-                [1.0, 1.0, 1.0],
-            )),
-            ..View::default()
-        };
-        let vis = visible_points(&pts, &nrm, 0.001, &t, &view);
-        assert_eq!(vis.len(), 15 * 20);
-        assert!(vis.iter().all(|&i| pts[i][0] as f64 + 0.005 >= 0.0));
-        assert_eq!(
-            visible_points(&pts, &nrm, 0.001, &t, &View::default()).len(),
-            400
-        );
-    }
-
-    #[test]
-    fn points_outside_the_field_of_view_are_not_visible() {
-        // A row of points at z = 1 from x = -0.5 to 0.5 facing the camera; a scene cloud that
-        // spans x/z in [-0.2, 0.3] gives the field of view.
-        let pts: Vec<[f32; 3]> = (0..101).map(|i| [i as f32 * 0.01 - 0.5, 0.0, 1.0]).collect();
-        let nrm = vec![[0.0f32, 0.0, -1.0]; pts.len()];
-        let mut scene = cell_types::PointCloud::default();
-        scene.points = vec![[-0.4, -0.1, 2.0], [0.6, 0.1, 2.0], [f32::NAN, 0.0, 0.0]];
-        let fov = field_of_view_of(&scene, &Isometry3::identity()).unwrap();
-        assert!((fov[0] + 0.2).abs() < 1e-6 && (fov[1] - 0.3).abs() < 1e-6, "{fov:?}");
-        let view = View {
-            field_of_view: Some(fov),
-            ..View::default()
-        };
-        let vis = visible_points(&pts, &nrm, 0.01, &Isometry3::identity(), &view);
-        assert!(vis.iter().all(|&i| (-0.2001..=0.3001).contains(&pts[i][0])));
-        assert!((49..=51).contains(&vis.len()), "{}", vis.len());
     }
 }
