@@ -308,7 +308,6 @@ impl<'de> Deserialize<'de> for Pose {
 mod tests {
     use super::*;
 
-
     /// A camera looking down and toward -y, x axis along -x: an exact half turn whose
     /// iteration terms cancel, the case where nalgebra's `from_matrix` returns the identity.
     fn half_turn_look_down() -> Matrix3<f64> {
@@ -323,12 +322,17 @@ mod tests {
         let m = half_turn_look_down();
         let q = rotation_from_matrix(&m);
         assert!((q.to_rotation_matrix().matrix() - m).abs().max() < 1e-12);
-        assert!((q.angle() - std::f64::consts::PI).abs() < 1e-9, "{}", q.angle());
+        assert!(
+            (q.angle() - std::f64::consts::PI).abs() < 1e-9,
+            "{}",
+            q.angle()
+        );
         for (i, axis) in [Vector3::x(), Vector3::new(1.0, 2.0, 3.0)]
             .into_iter()
             .enumerate()
         {
-            let r = Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), 2.0 + i as f64);
+            let r =
+                Rotation3::from_axis_angle(&nalgebra::Unit::new_normalize(axis), 2.0 + i as f64);
             let noisy = r.matrix() + Matrix3::from_element(1e-8);
             let q = rotation_from_matrix(&noisy);
             assert!(q.angle_to(&UnitQuaternion::from_rotation_matrix(&r)) < 1e-7);
