@@ -756,6 +756,7 @@ impl UrControl {
             cmd: c,
             start: m,
             state: self.rtde.subscribe(),
+            watchdog_timeout: self.config.watchdog_timeout,
         })
     }
 
@@ -824,9 +825,16 @@ pub struct ServoStream {
     cmd: OwnedMutexGuard<CommandWriter>,
     start: Motion,
     state: watch::Receiver<Snapshot<ControlState>>,
+    /// The control program's watchdog time (for the error when it fires mid-stream).
+    watchdog_timeout: Duration,
 }
 
 impl ServoStream {
+    /// The watchdog time the control program was started with.
+    pub fn watchdog_timeout(&self) -> Duration {
+        self.watchdog_timeout
+    }
+
     /// The acknowledged start command.
     pub fn started(&self) -> Motion {
         self.start

@@ -263,7 +263,7 @@ impl ServoStreamer {
                     ));
                 }
                 if snap.data.error_code == super::control::error_code::WATCHDOG {
-                    return Err(ControlError::WatchdogStopped(Duration::ZERO));
+                    return Err(ControlError::WatchdogStopped(servo.watchdog_timeout()));
                 }
             }
             k += 1;
