@@ -16,8 +16,7 @@ mod serve_support;
 use drivers::ur::control::error_code;
 use drivers::ur::rtde::{RtdeClient, RtdeConfig};
 use serde_json::Value;
-use serve_support::{demo_cell_in, http, scratch};
-use std::f64::consts::FRAC_PI_2;
+use serve_support::{demo_cell_in, http, scratch, swing_program};
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -26,7 +25,6 @@ use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
 const TOKEN: &str = "kill-token";
-const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
 /// The control program's watchdog (`--watchdog-ms`). Not the default 50 ms: on this shared
 /// 2-core machine serve itself is sometimes not scheduled for 50 ms, and the watchdog then
 /// (rightly) stops the job before the test kills anything.
@@ -42,20 +40,6 @@ drivers::rtde_recipe! {
         /// The control program's error code (`drivers::ur::control::error_code`).
         script_error: i32 = "output_int_register_29",
     }
-}
-
-/// A base-frame program of joint moves (no part, so no capture): joint 0 swings ±`swing` rad
-/// around home `n` times at `speed` rad/s (as in `tests/tests/e2e_serve_jobs.rs`).
-fn swing_program(name: &str, swing: f64, n: usize, speed: f64) -> String {
-    let mut s = format!("name = \"{name}\"\nframe = \"base\"\ntool = \"spray_gun\"\n\n[[steps]]\ntype = \"movej\"\njoints = {HOME:?}\nspeed = 1.0\n");
-    for i in 0..n {
-        let mut q = HOME;
-        q[0] += if i % 2 == 0 { swing } else { -swing };
-        s += &format!(
-            "\n[[steps]]\ntype = \"movej\"\njoints = {q:?}\nspeed = {speed}\nacceleration = 2.0\n"
-        );
-    }
-    s + &format!("\n[[steps]]\ntype = \"movej\"\njoints = {HOME:?}\nspeed = {speed}\n")
 }
 
 /// A child process, killed if the test fails before it ends it; stderr goes to a file (a

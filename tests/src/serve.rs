@@ -94,3 +94,28 @@ pub async fn http(
         serde_json::from_str(body).unwrap_or(serde_json::Value::String(body.to_string())),
     )
 }
+
+/// The UR home pose the serve tests' programs start from (rad).
+pub const SWING_HOME: [f64; 6] = [
+    0.0,
+    -std::f64::consts::FRAC_PI_2,
+    std::f64::consts::FRAC_PI_2,
+    -std::f64::consts::FRAC_PI_2,
+    -std::f64::consts::FRAC_PI_2,
+    0.0,
+];
+
+/// A base-frame program of joint moves (no part, so no capture): joint 0 swings ±`swing` rad
+/// around [`SWING_HOME`] `n` times at `speed` rad/s.
+pub fn swing_program(name: &str, swing: f64, n: usize, speed: f64) -> String {
+    let home = SWING_HOME;
+    let mut s = format!("name = \"{name}\"\nframe = \"base\"\ntool = \"spray_gun\"\n\n[[steps]]\ntype = \"movej\"\njoints = {home:?}\nspeed = 1.0\n");
+    for i in 0..n {
+        let mut q = home;
+        q[0] += if i % 2 == 0 { swing } else { -swing };
+        s += &format!(
+            "\n[[steps]]\ntype = \"movej\"\njoints = {q:?}\nspeed = {speed}\nacceleration = 2.0\n"
+        );
+    }
+    s + &format!("\n[[steps]]\ntype = \"movej\"\njoints = {home:?}\nspeed = {speed}\n")
+}

@@ -13,31 +13,16 @@ use cell_e2e::*;
 use cell_types::Intrinsics;
 use drivers::sensor::{BoxFuture, Frame, Health, Sensor, SensorError, SensorInfo, SensorSettings};
 use serde_json::Value;
-use std::f64::consts::FRAC_PI_2;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 const TOKEN: &str = "faults-token";
-const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
+const HOME: [f64; 6] = SWING_HOME;
 const WATCHDOG: Duration = Duration::from_millis(100);
 /// The capture timeout of these jobs (the default, 10 s, would only make the test slower).
 const CAPTURE_TIMEOUT: Duration = Duration::from_secs(1);
-
-/// A base-frame program of joint moves (no part, so no capture): joint 0 swings ±`swing` rad
-/// around home `n` times at `speed` rad/s (as in `e2e_serve_jobs.rs`).
-fn swing_program(name: &str, swing: f64, n: usize, speed: f64) -> String {
-    let mut s = format!("name = \"{name}\"\nframe = \"base\"\ntool = \"spray_gun\"\n\n[[steps]]\ntype = \"movej\"\njoints = {HOME:?}\nspeed = 1.0\n");
-    for i in 0..n {
-        let mut q = HOME;
-        q[0] += if i % 2 == 0 { swing } else { -swing };
-        s += &format!(
-            "\n[[steps]]\ntype = \"movej\"\njoints = {q:?}\nspeed = {speed}\nacceleration = 2.0\n"
-        );
-    }
-    s + &format!("\n[[steps]]\ntype = \"movej\"\njoints = {HOME:?}\nspeed = {speed}\n")
-}
 
 /// Sets its flag when dropped: tells the test the hung capture was cancelled.
 struct DropFlag(Arc<AtomicBool>);

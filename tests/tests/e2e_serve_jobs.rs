@@ -10,28 +10,13 @@
 use cell::serve::{Environment, ServeConfig, Service};
 use cell_e2e::*;
 use serde_json::Value;
-use std::f64::consts::FRAC_PI_2;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 const TOKEN: &str = "jobs-token";
-const HOME: [f64; 6] = [0.0, -FRAC_PI_2, FRAC_PI_2, -FRAC_PI_2, -FRAC_PI_2, 0.0];
+const HOME: [f64; 6] = SWING_HOME;
 /// The control program's watchdog in these tests.
 const WATCHDOG: Duration = Duration::from_millis(100);
-
-/// A base-frame program of joint moves: joint 0 swings ±`swing` rad around home `n` times at
-/// `speed` rad/s.
-fn swing_program(name: &str, swing: f64, n: usize, speed: f64) -> String {
-    let mut s = format!("name = \"{name}\"\nframe = \"base\"\ntool = \"spray_gun\"\n\n[[steps]]\ntype = \"movej\"\njoints = {HOME:?}\nspeed = 1.0\n");
-    for i in 0..n {
-        let mut q = HOME;
-        q[0] += if i % 2 == 0 { swing } else { -swing };
-        s += &format!(
-            "\n[[steps]]\ntype = \"movej\"\njoints = {q:?}\nspeed = {speed}\nacceleration = 2.0\n"
-        );
-    }
-    s + &format!("\n[[steps]]\ntype = \"movej\"\njoints = {HOME:?}\nspeed = {speed}\n")
-}
 
 /// The upper arm swung down into the table.
 fn colliding_program() -> String {
