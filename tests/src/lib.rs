@@ -227,3 +227,79 @@ impl Drop for CutProxy {
 
 pub mod serve;
 pub use serve::*;
+
+/// The simulated cell of `cell` (a cell.toml) with its RTDE link running through a
+/// [`CutProxy`] on `127.0.0.<octet>`, and `cell serve` started on it with `cfg`; READY.
+pub async fn serve_through_rtde_proxy(
+    cell: &Path,
+    cfg: cell::serve::ServeConfig,
+    octet: u8,
+) -> (sim::cell::SimCell, CutProxy, cell::serve::Service) {
+    use cell::serve::{Environment, Service};
+    let desc = cell_types::cell::CellDescription::load(cell).unwrap();
+    let sim = sim::cell::SimCell::start(&desc, None, EmulatorConfig::ephemeral(loopback(octet)))
+        .await
+        .unwrap();
+    let proxy = CutProxy::start(loopback(octet), sim.emulator().rtde_addr).await;
+    let Environment::Given {
+        mut controller,
+        sensors,
+    } = Service::sim_environment(&sim).unwrap()
+    else {
+        unreachable!()
+    };
+    controller.rtde = proxy.addr.to_string();
+    let s = Service::start(
+        cfg,
+        Environment::Given {
+            controller,
+            sensors,
+        },
+    )
+    .await
+    .expect("serve starts through the proxy");
+    assert!(s.ready_after().is_some(), "{:#}", s.status());
+    (sim, proxy, s)
+}
+
+/// `POST /api/jobs {"program": program}` with the bearer `token`; asserts 202, returns the id.
+pub async fn start_job(s: &cell::serve::Service, token: &str, program: &str) -> String {
+    let (code, r) = http(
+        s.api_addr(),
+        "POST",
+        "/api/jobs",
+        Some(token),
+        &format!("{{\"program\": \"{program}\"}}"),
+    )
+    .await;
+    assert_eq!(code, 202, "{r}");
+    r["id"].as_str().unwrap().to_string()
+}
+
+/// Polls `GET /api/jobs/ID`, calling `during` on every poll, until the job has ended and the
+/// runner has finished with it (after a failed or aborted job it still checks that the robot
+/// is at rest, and refuses a new job until then, as an operator client sees in the status
+/// `job` field); returns the job.
+pub async fn wait_job_end(
+    s: &cell::serve::Service,
+    id: &str,
+    timeout: Duration,
+    mut during: impl FnMut(),
+) -> serde_json::Value {
+    let t0 = Instant::now();
+    loop {
+        during();
+        let (code, j) = http(s.api_addr(), "GET", &format!("/api/jobs/{id}"), None, "").await;
+        if code == 200
+            && !matches!(j["state"].as_str(), Some("started" | "stage"))
+            && s.jobs().running().as_deref() != Some(id)
+        {
+            return j;
+        }
+        assert!(
+            t0.elapsed() < timeout,
+            "job {id} still running after {timeout:?}: {j:#}"
+        );
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}

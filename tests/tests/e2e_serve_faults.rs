@@ -79,37 +79,6 @@ fn config(cell: &Path) -> ServeConfig {
     c
 }
 
-async fn start_job(s: &Service, program: &str) -> String {
-    let (code, r) = http(
-        s.api_addr(),
-        "POST",
-        "/api/jobs",
-        Some(TOKEN),
-        &format!("{{\"program\": \"{program}\"}}"),
-    )
-    .await;
-    assert_eq!(code, 202, "{r}");
-    r["id"].as_str().unwrap().to_string()
-}
-
-/// Polls `GET /api/jobs/ID` until the job has ended, calling `during` on every poll; returns
-/// the job.
-async fn wait_job_end(s: &Service, id: &str, timeout: Duration, mut during: impl FnMut()) -> Value {
-    let t0 = Instant::now();
-    loop {
-        during();
-        let (code, j) = http(s.api_addr(), "GET", &format!("/api/jobs/{id}"), None, "").await;
-        if code == 200 && !matches!(j["state"].as_str(), Some("started" | "stage")) {
-            return j;
-        }
-        assert!(
-            t0.elapsed() < timeout,
-            "job {id} still running after {timeout:?}: {j:#}"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-}
-
 fn stage_names(j: &Value) -> Vec<String> {
     j["stages"]
         .as_array()
@@ -171,7 +140,7 @@ async fn a_sensor_that_never_delivers_fails_the_job_in_capture_and_nothing_moves
     let q0_truth = emu.state().actual_q;
 
     let t0 = Instant::now();
-    let id = start_job(&s, "box_spray").await;
+    let id = start_job(&s, TOKEN, "box_spray").await;
     let mut max_speed = 0.0f64;
     let j = wait_job_end(&s, &id, Duration::from_secs(120), || {
         max_speed = emu
@@ -235,7 +204,7 @@ async fn a_sensor_that_never_delivers_fails_the_job_in_capture_and_nothing_moves
         assert!(t1.elapsed() < Duration::from_secs(10), "{:#}", s.status());
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let id = start_job(&s, "short").await;
+    let id = start_job(&s, TOKEN, "short").await;
     let mut max_speed = 0.0f64;
     let j = wait_job_end(&s, &id, Duration::from_secs(120), || {
         max_speed = emu

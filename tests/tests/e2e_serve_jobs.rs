@@ -7,9 +7,8 @@
 //! The motion jobs run base-frame programs (no capture, so they take seconds, not minutes);
 //! the part-not-found job runs the demo's door program on a cell whose door is not there.
 
-use cell::serve::{Environment, ServeConfig, Service};
+use cell::serve::{ServeConfig, Service};
 use cell_e2e::*;
-use serde_json::Value;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -52,40 +51,6 @@ fn config(cell: &Path) -> ServeConfig {
     c
 }
 
-async fn start_job(s: &Service, program: &str) -> String {
-    let (code, r) = http(
-        s.api_addr(),
-        "POST",
-        "/api/jobs",
-        Some(TOKEN),
-        &format!("{{\"program\": \"{program}\"}}"),
-    )
-    .await;
-    assert_eq!(code, 202, "{r}");
-    r["id"].as_str().unwrap().to_string()
-}
-
-/// Polls `GET /api/jobs/ID` until the job has ended, then until the runner has finished with it
-/// (after a failed or aborted job it still checks that the robot is at rest, and refuses a new
-/// job until then, as an operator client sees in the status `job` field); returns the job.
-async fn wait_job_end(s: &Service, id: &str, timeout: Duration) -> Value {
-    let t0 = Instant::now();
-    loop {
-        let (code, j) = http(s.api_addr(), "GET", &format!("/api/jobs/{id}"), None, "").await;
-        if code == 200
-            && !matches!(j["state"].as_str(), Some("started" | "stage"))
-            && s.jobs().running().as_deref() != Some(id)
-        {
-            return j;
-        }
-        assert!(
-            t0.elapsed() < timeout,
-            "job {id} still running after {timeout:?}: {j:#}"
-        );
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
-}
-
 fn speed(h: &sim::controller::EmulatorHandle) -> f64 {
     h.state().actual_qd.iter().fold(0.0, |m, v| m.max(v.abs()))
 }
@@ -100,7 +65,7 @@ async fn a_job_succeeds_a_second_at_once_is_rejected_abort_stops_the_robot() {
     assert!(s.ready_after().is_some(), "{:#}", s.status());
     let emu = s.sim().unwrap().emulator();
 
-    let id = start_job(&s, "short").await;
+    let id = start_job(&s, TOKEN, "short").await;
     // two jobs at once: the second is rejected, naming the first
     let (code, e) = http(
         s.api_addr(),
@@ -112,7 +77,7 @@ async fn a_job_succeeds_a_second_at_once_is_rejected_abort_stops_the_robot() {
     .await;
     assert_eq!(code, 409, "{e}");
     assert!(e["error"].as_str().unwrap().contains(&id), "{e}");
-    let j = wait_job_end(&s, &id, Duration::from_secs(60)).await;
+    let j = wait_job_end(&s, &id, Duration::from_secs(60), || {}).await;
     assert_eq!(j["state"], "succeeded", "{j:#}");
     let stages: Vec<&str> = j["stages"]
         .as_array()
@@ -132,7 +97,7 @@ async fn a_job_succeeds_a_second_at_once_is_rejected_abort_stops_the_robot() {
     assert_eq!(speed(emu), 0.0);
 
     // abort mid-motion: the robot stops, the job is journaled aborted
-    let id = start_job(&s, "swing").await;
+    let id = start_job(&s, TOKEN, "swing").await;
     wait_state(emu, Duration::from_secs(30), "the swing moving", |st| {
         st.actual_qd[0].abs() > 0.2
     })
@@ -151,11 +116,11 @@ async fn a_job_succeeds_a_second_at_once_is_rejected_abort_stops_the_robot() {
     })
     .await;
     eprintln!("at rest {took:?} after the abort (loaded machine)");
-    let j = wait_job_end(&s, &id, Duration::from_secs(10)).await;
+    let j = wait_job_end(&s, &id, Duration::from_secs(10), || {}).await;
     assert_eq!(j["state"], "aborted", "{j:#}");
     // a new job may start once the robot is back
-    let id = start_job(&s, "short").await;
-    let j = wait_job_end(&s, &id, Duration::from_secs(60)).await;
+    let id = start_job(&s, TOKEN, "short").await;
+    let j = wait_job_end(&s, &id, Duration::from_secs(60), || {}).await;
     assert_eq!(j["state"], "succeeded", "{j:#}");
     s.shutdown("test").await;
 }
@@ -164,36 +129,10 @@ async fn a_job_succeeds_a_second_at_once_is_rejected_abort_stops_the_robot() {
 async fn rtde_dropped_mid_stream_stops_the_robot_fails_the_job_and_reconnects() {
     let dir = scratch("serve-jobs-cut");
     let cell = cell_with_programs(&dir, |t| t);
-    let desc = cell_types::cell::CellDescription::load(&cell).unwrap();
-    let sim = sim::cell::SimCell::start(
-        &desc,
-        None,
-        sim::controller::EmulatorConfig::ephemeral(loopback(81)),
-    )
-    .await
-    .unwrap();
-    let proxy = CutProxy::start(loopback(81), sim.emulator().rtde_addr).await;
-    let Environment::Given {
-        mut controller,
-        sensors,
-    } = Service::sim_environment(&sim).unwrap()
-    else {
-        unreachable!()
-    };
-    controller.rtde = proxy.addr.to_string();
-    let s = Service::start(
-        config(&cell),
-        Environment::Given {
-            controller,
-            sensors,
-        },
-    )
-    .await
-    .expect("serve starts through the proxy");
-    assert!(s.ready_after().is_some(), "{:#}", s.status());
+    let (sim, proxy, s) = serve_through_rtde_proxy(&cell, config(&cell), 81).await;
     let emu = sim.emulator();
 
-    let id = start_job(&s, "swing").await;
+    let id = start_job(&s, TOKEN, "swing").await;
     wait_state(emu, Duration::from_secs(30), "the swing moving", |st| {
         st.actual_qd[0].abs() > 0.2
     })
@@ -211,7 +150,7 @@ async fn rtde_dropped_mid_stream_stops_the_robot_fails_the_job_and_reconnects() 
         took < bound,
         "stopped {took:?} after the cut, bound {bound:?}"
     );
-    let j = wait_job_end(&s, &id, Duration::from_secs(10)).await;
+    let j = wait_job_end(&s, &id, Duration::from_secs(10), || {}).await;
     assert_eq!(j["state"], "failed", "{j:#}");
     // reconnected by itself, ready again, and the next job runs
     let t0 = Instant::now();
@@ -220,8 +159,8 @@ async fn rtde_dropped_mid_stream_stops_the_robot_fails_the_job_and_reconnects() 
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
     assert!(s.status()["connections"]["rtde"]["reconnects"].as_u64() >= Some(1));
-    let id = start_job(&s, "short").await;
-    let j = wait_job_end(&s, &id, Duration::from_secs(60)).await;
+    let id = start_job(&s, TOKEN, "short").await;
+    let j = wait_job_end(&s, &id, Duration::from_secs(60), || {}).await;
     assert_eq!(j["state"], "succeeded", "{j:#}");
     s.shutdown("test").await;
     sim.shutdown();
@@ -235,14 +174,14 @@ async fn protective_stop_mid_job_fails_it_and_the_cell_refuses_jobs_until_cleare
         .await
         .expect("serve starts");
     let emu = s.sim().unwrap().emulator();
-    let id = start_job(&s, "swing").await;
+    let id = start_job(&s, TOKEN, "swing").await;
     wait_state(emu, Duration::from_secs(30), "the swing moving", |st| {
         st.actual_qd[0].abs() > 0.2
     })
     .await;
     // a contact the world does not model (a person pushing the arm): the controller stops it
     emu.with_controller(|c| c.protective_stop(vec![("forearm_link".into(), "operator".into())]));
-    let j = wait_job_end(&s, &id, Duration::from_secs(10)).await;
+    let j = wait_job_end(&s, &id, Duration::from_secs(10), || {}).await;
     assert_eq!(j["state"], "failed", "{j:#}");
     assert!(j["outcome"].to_string().contains("protective"), "{j:#}");
     wait_state(emu, Duration::from_secs(2), "robot at rest", |st| {
@@ -290,8 +229,8 @@ async fn a_colliding_program_is_never_sent_and_a_missing_part_fails_the_job() {
     let emu = s.sim().unwrap().emulator();
     let q0 = emu.state().actual_q;
 
-    let id = start_job(&s, "into_table").await;
-    let j = wait_job_end(&s, &id, Duration::from_secs(60)).await;
+    let id = start_job(&s, TOKEN, "into_table").await;
+    let j = wait_job_end(&s, &id, Duration::from_secs(60), || {}).await;
     assert_eq!(j["state"], "failed", "{j:#}");
     let outcome = j["outcome"].to_string();
     assert!(
@@ -304,8 +243,8 @@ async fn a_colliding_program_is_never_sent_and_a_missing_part_fails_the_job() {
         "the robot moved"
     );
 
-    let id = start_job(&s, "door_spray").await;
-    let j = wait_job_end(&s, &id, Duration::from_secs(240)).await;
+    let id = start_job(&s, TOKEN, "door_spray").await;
+    let j = wait_job_end(&s, &id, Duration::from_secs(240), || {}).await;
     assert_eq!(j["state"], "failed", "{j:#}");
     assert_eq!(j["outcome"]["kind"], "part_not_found", "{j:#}");
     assert!(

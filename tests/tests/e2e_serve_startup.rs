@@ -214,33 +214,7 @@ async fn rtde_cut_while_idle_is_a_fault_then_reconnects_to_ready() {
     let dir = scratch("serve-rtde-cut");
     let cell = demo_cell_in(&dir, |t| t);
     write_truth_calibration(&cell, None, 0.05);
-    let desc = cell_types::cell::CellDescription::load(&cell).unwrap();
-    let sim = sim::cell::SimCell::start(
-        &desc,
-        None,
-        sim::controller::EmulatorConfig::ephemeral(loopback(71)),
-    )
-    .await
-    .unwrap();
-    let proxy = CutProxy::start(loopback(71), sim.emulator().rtde_addr).await;
-    let Environment::Given {
-        mut controller,
-        sensors,
-    } = Service::sim_environment(&sim).unwrap()
-    else {
-        unreachable!()
-    };
-    controller.rtde = proxy.addr.to_string();
-    let s = Service::start(
-        config(&cell),
-        Environment::Given {
-            controller,
-            sensors,
-        },
-    )
-    .await
-    .expect("serve starts through the proxy");
-    assert!(s.ready_after().is_some(), "{:#}", s.status());
+    let (sim, proxy, s) = serve_through_rtde_proxy(&cell, config(&cell), 71).await;
     assert_eq!(rtde_reconnects(&s.status()), 0);
     let tap = EventTap::open(s.api_addr()).await;
 
