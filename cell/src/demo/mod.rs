@@ -618,16 +618,10 @@ fn work_volume(
         .ok_or_else(|| anyhow!("{}: no part `{part}`", cell.path.display()))?;
     let mesh = crate::pose::io::read_mesh(&p.mesh, 1.0)
         .map_err(|e| anyhow!("{}: {e}", p.mesh.display()))?;
-    let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
-    for v in &mesh.vertices {
-        for k in 0..3 {
-            lo[k] = lo[k].min(v[k]);
-            hi[k] = hi[k].max(v[k]);
-        }
+    if mesh.vertices.is_empty() {
+        bail!("{}: the mesh has no vertices", p.mesh.display());
     }
-    if !lo.iter().chain(&hi).all(|v| v.is_finite()) {
-        bail!("{}: the mesh has no finite vertices", p.mesh.display());
-    }
+    let (lo, hi) = mesh.bounds();
     let (mut wlo, mut whi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
     for step in 0..=8 {
         let yaw = spread.yaw * (step as f64 / 4.0 - 1.0);

@@ -31,16 +31,7 @@ pub fn build_part(cell: &CellDescription, name: &str) -> Result<Part, String> {
         ));
     }
     let mesh = io::read_mesh(&p.mesh, 1.0).map_err(|e| format!("{}: {e}", p.mesh.display()))?;
-    let (lo, hi) = mesh.vertices.iter().fold(
-        ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]),
-        |(mut lo, mut hi), v| {
-            for k in 0..3 {
-                lo[k] = lo[k].min(v[k]);
-                hi[k] = hi[k].max(v[k]);
-            }
-            (lo, hi)
-        },
-    );
+    let (lo, hi) = mesh.bounds();
     let diagonal = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f64>().sqrt();
     let mut layers = default_layers();
     if !p.icp_layers.is_empty() {
