@@ -1,8 +1,6 @@
 //! Small rigid-motion helpers shared by the solvers (nalgebra, f64).
 
-use nalgebra::{
-    DMatrix, DVector, Isometry3, Matrix3, Rotation3, Translation3, UnitQuaternion, Vector3,
-};
+use nalgebra::{DMatrix, DVector, Isometry3, Matrix3, Translation3, UnitQuaternion, Vector3};
 
 /// Skew-symmetric matrix `[v]×` with `[v]× w = v × w`.
 pub fn skew(v: &Vector3<f64>) -> Matrix3<f64> {
@@ -18,8 +16,9 @@ pub fn project_to_so3(m: &Matrix3<f64>) -> Matrix3<f64> {
     u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt
 }
 
+/// The rotation nearest to `m` (see `cell_types::pose::rotation_from_matrix`).
 pub fn rot_from_matrix(m: &Matrix3<f64>) -> UnitQuaternion<f64> {
-    UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_unchecked(project_to_so3(m)))
+    cell_types::pose::rotation_from_matrix(m)
 }
 
 pub fn iso(r: &Matrix3<f64>, t: &Vector3<f64>) -> Isometry3<f64> {
