@@ -110,7 +110,23 @@ pub struct Layer {
     /// (`None`), since it sets the accuracy.
     #[serde(default)]
     pub max_points: Option<usize>,
+    /// A fine layer starts within a few millimetres of the pose and sets its accuracy, so it
+    /// uses the capture's own normals when the scene has them ([`Target::capture_normals`]). A
+    /// sensor computes its normals on the full-resolution surface, while normals estimated over
+    /// the voxel grid span about two voxels and blend a face with the one beyond a crease. On a
+    /// plate seen from above, whose in-plane pose hangs on the few wall points at its holes and
+    /// outline, the blended normals left 1 mm and 0.2° of error from the true pose, and the
+    /// capture's 0.2 mm and 0.02° (demo capture, 2 mm voxels). Wide layers keep the blended
+    /// ones: with the capture's normals in every layer, ICP from the plate's global hypotheses
+    /// did not converge to it.
+    ///
+    /// `None`: fine when `max_distance` is at most [`FINE_BELOW`].
+    #[serde(default)]
+    pub fine: Option<bool>,
 }
+
+/// Layers this narrow (m) or narrower are fine unless they say otherwise ([`Layer::fine`]).
+pub const FINE_BELOW: f64 = 0.005;
 
 impl Layer {
     pub fn new(max_distance: f64, max_iterations: usize, method: Method) -> Self {
@@ -123,7 +139,13 @@ impl Layer {
             trim: None,
             point_weight: 0.0,
             max_points: None,
+            fine: None,
         }
+    }
+
+    /// Whether this is a fine layer ([`Layer::fine`]).
+    pub fn is_fine(&self) -> bool {
+        self.fine.unwrap_or(self.max_distance <= FINE_BELOW)
     }
 }
 
@@ -245,11 +267,23 @@ pub struct Target {
     pub points: Vec<[f32; 3]>,
     pub normals: Option<Vec<[f32; 3]>>,
     pub tree: KdTree3,
+    /// The capture's own normals (the sensor's, averaged per voxel), for fine layers
+    /// ([`Layer::is_fine`]); `None` when the capture had none.
+    pub capture_normals: Option<Vec<[f32; 3]>>,
 }
 
 impl Target {
     /// From a cloud (invalid points dropped).
     pub fn from_cloud(cloud: &PointCloud) -> Result<Self, IcpError> {
+        Self::from_cloud_with(cloud, None)
+    }
+
+    /// From a cloud whose normals are estimated, with the capture's normals (one per cloud point)
+    /// for the fine layers.
+    pub fn from_cloud_with(
+        cloud: &PointCloud,
+        capture_normals: Option<&[[f32; 3]]>,
+    ) -> Result<Self, IcpError> {
         let keep: Vec<usize> = (0..cloud.len())
             .filter(|&i| cloud.points[i].iter().all(|v| v.is_finite()))
             .collect();
@@ -261,12 +295,25 @@ impl Target {
             .normals
             .as_ref()
             .map(|n| keep.iter().map(|&i| n[i]).collect());
+        let capture_normals = capture_normals
+            .filter(|n| n.len() == cloud.len())
+            .map(|n| keep.iter().map(|&i| n[i]).collect());
         let tree = KdTree3::new(&points);
         Ok(Target {
             points,
             normals,
             tree,
+            capture_normals,
         })
+    }
+
+    /// The normals a layer uses: the capture's in fine layers when there are any, else the
+    /// estimated ones.
+    fn normals_for(&self, fine: bool) -> Option<&Vec<[f32; 3]>> {
+        match (&self.capture_normals, fine) {
+            (Some(n), true) => Some(n),
+            _ => self.normals.as_ref(),
+        }
     }
 }
 
@@ -326,10 +373,14 @@ fn v3(p: &[f32; 3]) -> Vector3<f64> {
     Vector3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
+/// Nearest-neighbour pairs of the `source` model points within `max_distance`, dropping those
+/// whose model normal and target normal (from `normals`, when given) differ by more than
+/// `max_normal_angle`.
 fn correspondences(
     model: &Model,
     source: &[usize],
     target: &Target,
+    normals: Option<&Vec<[f32; 3]>>,
     t: &Isometry3<f64>,
     max_distance: f64,
     max_normal_angle: f64,
@@ -347,7 +398,7 @@ fn correspondences(
                 return None;
             }
             if check_normals {
-                if let Some(tn) = &target.normals {
+                if let Some(tn) = normals {
                     let ns = t.rotation * v3(&model.normals[i]);
                     if ns.dot(&v3(&tn[j])) < cos_min {
                         return None;
@@ -380,6 +431,7 @@ fn step(
     point_weight: f64,
     model: &Model,
     target: &Target,
+    normals: Option<&Vec<[f32; 3]>>,
     t: &Isometry3<f64>,
     corr: &[Corr],
 ) -> Option<Isometry3<f64>> {
@@ -421,7 +473,7 @@ fn step(
             ))
         }
         Method::PointToPlane | Method::Generalized => {
-            let tn = target.normals.as_ref()?;
+            let tn = normals?;
             let rot = t.rotation;
             let (h, g) = corr
                 .par_iter()
@@ -556,6 +608,7 @@ pub fn register(
         if layer.method != Method::PointToPoint && target.normals.is_none() {
             return Err(IcpError::MissingNormals("scene"));
         }
+        let normals = target.normals_for(layer.is_fine());
         let mut visible = model.visible(&t, view);
         if let Some(m) = layer.max_points.filter(|&m| m > 0 && visible.len() > m) {
             let stride = visible.len().div_ceil(m);
@@ -569,6 +622,7 @@ pub fn register(
                 model,
                 &visible,
                 target,
+                normals,
                 &t,
                 layer.max_distance,
                 layer.max_normal_angle,
@@ -590,6 +644,7 @@ pub fn register(
                 layer.point_weight,
                 model,
                 target,
+                normals,
                 &t,
                 &corr,
             ) else {
@@ -611,6 +666,7 @@ pub fn register(
             model,
             &visible,
             target,
+            normals,
             &t,
             layer.max_distance,
             layer.max_normal_angle,
@@ -647,6 +703,7 @@ pub fn evaluate(
         model,
         &visible,
         target,
+        target.normals.as_ref(),
         t_scene_model,
         inlier_distance,
         std::f64::consts::PI,

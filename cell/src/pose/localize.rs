@@ -44,6 +44,10 @@ pub struct SceneConfig {
     pub outliers: Option<(usize, f64)>,
     /// The sensor in the scene frame (for normal orientation and model visibility).
     pub view: View,
+    /// Keep the capture's normals (when the cloud has them) for the fine ICP layers
+    /// ([`super::icp::Layer::fine`]); everything else uses normals estimated over the voxel
+    /// grid.
+    pub capture_normals: bool,
 }
 
 impl Default for SceneConfig {
@@ -54,6 +58,7 @@ impl Default for SceneConfig {
             normal_k: 12,
             outliers: Some((12, 3.0)),
             view: View::default(),
+            capture_normals: true,
         }
     }
 }
@@ -66,6 +71,9 @@ pub struct PreparedScene {
     /// The measured depth along each ray, from the whole (uncropped) capture: the free-space
     /// evidence for verification.
     pub depth: DepthMap,
+    /// The capture's normals, one per point of `cloud` (whose own normals are estimated), if
+    /// the capture had normals and the configuration keeps them.
+    pub capture_normals: Option<Vec<[f32; 3]>>,
 }
 
 /// The depth map of a raw capture, bins about 2.5 voxels wide at the mean range. Clouds over
@@ -115,14 +123,46 @@ pub fn prepare_scene(
     if c.len() < 10 {
         return Err(LocalizeError::EmptyScene);
     }
+    let capture_normals = c
+        .normals
+        .take()
+        .filter(|_| cfg.capture_normals)
+        .map(|n| toward_sensor(&c.points, n, &cfg.view));
     estimate_normals(&mut c, cfg.normal_k, cfg.view.viewpoint());
-    let target = Target::from_cloud(&c)?;
+    let capture_normals = capture_normals.map(|mut n| {
+        // A point without a usable capture normal takes the estimated one.
+        for (n, e) in n.iter_mut().zip(c.normals.iter().flatten()) {
+            if !n.iter().all(|v| v.is_finite()) {
+                *n = *e;
+            }
+        }
+        n
+    });
+    let target = Target::from_cloud_with(&c, capture_normals.as_deref())?;
     Ok(PreparedScene {
         cloud: c,
         target,
         view: cfg.view.clone(),
         depth: depth_map(cloud, &cfg.view, cfg.voxel),
+        capture_normals,
     })
+}
+
+/// The capture's normals (averaged per voxel by the downsampling) made unit and turned toward
+/// the sensor; NaN where a point has none (or the voxel's normals cancelled out).
+fn toward_sensor(points: &[[f32; 3]], mut normals: Vec<[f32; 3]>, view: &View) -> Vec<[f32; 3]> {
+    let eye = view.viewpoint().map(|v| v as f32);
+    for (p, n) in points.iter().zip(normals.iter_mut()) {
+        let len2: f32 = n.iter().map(|v| v * v).sum();
+        if !(len2.is_finite() && len2 > 0.25) {
+            *n = [f32::NAN; 3];
+            continue;
+        }
+        let facing: f32 = (0..3).map(|k| (eye[k] - p[k]) * n[k]).sum();
+        let s = len2.sqrt().recip() * if facing < 0.0 { -1.0 } else { 1.0 };
+        *n = n.map(|v| v * s);
+    }
+    normals
 }
 
 /// How a part is localized (configurable per part).
@@ -562,6 +602,7 @@ pub fn localize_all(
     max_instances: usize,
 ) -> Result<Vec<Detection>, LocalizeError> {
     let mut cloud = scene.cloud.clone();
+    let mut capture_normals = scene.capture_normals.clone();
     let mut out: Vec<Detection> = Vec::new();
     let mut in_play = vec![max_instances > 0; parts.len()];
     loop {
@@ -569,10 +610,11 @@ pub fn localize_all(
             break;
         }
         let current = PreparedScene {
-            target: Target::from_cloud(&cloud)?,
+            target: Target::from_cloud_with(&cloud, capture_normals.as_deref())?,
             cloud: cloud.clone(),
             view: scene.view.clone(),
             depth: scene.depth.clone(),
+            capture_normals: capture_normals.clone(),
         };
         let mut best: Option<(usize, Localization)> = None;
         for (pi, part) in parts.iter().enumerate() {
@@ -607,6 +649,7 @@ pub fn localize_all(
         }
         let idx: Vec<usize> = (0..cloud.len()).filter(|&i| keep[i]).collect();
         cloud = filter::select(&cloud, &idx);
+        capture_normals = capture_normals.map(|n| idx.iter().map(|&i| n[i]).collect());
         out.push(Detection {
             part: part.name.clone(),
             localization: loc,
