@@ -216,6 +216,12 @@ impl MeshBvh {
         self.tris.len()
     }
 
+    /// Triangles in BVH-slot order as `[v0, e1, e2]`, exactly what [`intersect`] tests: for
+    /// casting that bypasses the hierarchy (`frame_cast`).
+    pub(crate) fn slot_triangles(&self) -> &[[V3; 3]] {
+        &self.tris
+    }
+
     /// Bounding box `(lo, hi)` of the mesh, in its frame.
     pub fn bounds(&self) -> ([f32; 3], [f32; 3]) {
         let bb = self.nodes[0].bb;
@@ -315,7 +321,7 @@ impl MeshBvh {
 
 /// Möller–Trumbore; both faces.
 #[inline]
-fn intersect(t: &[V3; 3], o: &V3, d: &V3) -> Option<f32> {
+pub(crate) fn intersect(t: &[V3; 3], o: &V3, d: &V3) -> Option<f32> {
     let [v0, e1, e2] = t;
     let p = d.cross(e2);
     let det = e1.dot(&p);
@@ -507,6 +513,16 @@ impl Scene {
             normal: self.placed[i].to_scene.rotation * V3::from(h.normal),
             local: Point3::from(lo + ld * h.t),
         })
+    }
+
+    /// `T_object_scene` of instance `i` as ray casts use it (f32).
+    pub(crate) fn to_local(&self, i: usize) -> &Isometry3<f32> {
+        &self.placed[i].to_local
+    }
+
+    /// `T_scene_object` of instance `i` as ray casts use it (f32).
+    pub(crate) fn to_scene(&self, i: usize) -> &Isometry3<f32> {
+        &self.placed[i].to_scene
     }
 
     /// Whether anything lies on the segment from `a` to `b` (ends excluded by `eps`).

@@ -7,10 +7,12 @@
 
 pub mod bvh;
 pub mod device;
+mod frame_cast;
 
 pub use bvh::{Checker, Instance, Material, MeshBvh, Scene};
 pub use device::{RobotSample, RobotStateSource, SimSensorDevice};
 
+use bvh::SceneHit;
 use cell_types::{Intrinsics, PointCloud};
 use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
@@ -254,35 +256,72 @@ pub fn render_with_rays(
         seed,
     };
     let n = w * h;
-    // Every buffer is written in place, row by row, by the thread that renders the row: no
-    // per-pixel intermediate, and the zeroed pages are first touched in parallel.
+    // Pass 1: what every pixel's ray hits, the whole frame at once.
+    let hits = frame_cast::cast_frame(scene, &cam.origin, &cam.rot_sc, rays, w, cam.tmax);
+    // Pass 2: shading and the cheap validity tests. Every buffer is written in place, row by
+    // row, by the thread that shades the row: the zeroed pages are first touched in parallel.
     let mut points = vec![[0f32; 3]; n];
     let mut normals = vec![[0f32; 3]; n];
     let mut depth = vec![0f32; n];
     let mut true_depth = vec![0f32; n];
     let mut intensity = vec![0u8; n];
     let mut labels = vec![0u16; n];
+    // The scene point of every pixel that still needs its shadow ray.
+    let mut shadow_from: Vec<Option<V3>> = vec![None; n];
+    if w > 0 {
+        (
+            points.par_chunks_mut(w),
+            normals.par_chunks_mut(w),
+            true_depth.par_chunks_mut(w),
+            intensity.par_chunks_mut(w),
+            labels.par_chunks_mut(w),
+            shadow_from.par_chunks_mut(w),
+        )
+            .into_par_iter()
+            .enumerate()
+            .for_each(|(y, (p, nr, zt, it, lb, sf))| {
+                for x in 0..p.len() {
+                    let i = y * w + x;
+                    let (px, shadow) = cam.pixel(&rays[i], hits[i].as_ref());
+                    p[x] = px.p;
+                    nr[x] = px.n;
+                    zt[x] = px.z_true;
+                    it[x] = px.intensity;
+                    lb[x] = px.label;
+                    sf[x] = shadow;
+                }
+            });
+    }
+    drop(hits);
+    // Pass 3: shadow rays to the emitter, the whole frame at once.
+    let occluded = if baseline != 0.0 {
+        frame_cast::occluded_frame(scene, &cam.emitter, &cam.rot_sc, &shadow_from, w, 1e-4)
+    } else {
+        vec![false; n]
+    };
+    // Pass 4: the measurement: noise on the valid pixels, NaN on the others.
     if w > 0 {
         (
             points.par_chunks_mut(w),
             normals.par_chunks_mut(w),
             depth.par_chunks_mut(w),
-            true_depth.par_chunks_mut(w),
-            intensity.par_chunks_mut(w),
-            labels.par_chunks_mut(w),
         )
             .into_par_iter()
             .enumerate()
-            .for_each(|(y, (p, nr, z, zt, it, lb))| {
+            .for_each(|(y, (p, nr, z))| {
                 for x in 0..p.len() {
                     let i = y * w + x;
-                    let px = cam.pixel(i, &rays[i]);
-                    p[x] = px.p;
-                    nr[x] = px.n;
-                    z[x] = px.p[2];
-                    zt[x] = px.z_true;
-                    it[x] = px.intensity;
-                    lb[x] = px.label;
+                    let valid = match cam.model {
+                        Model::Ideal => !p[x][0].is_nan(),
+                        _ => shadow_from[i].is_some() && !occluded[i],
+                    };
+                    if valid {
+                        cam.measure(i, &rays[i], &mut p[x]);
+                    } else {
+                        p[x] = [f32::NAN; 3];
+                        nr[x] = [f32::NAN; 3];
+                    }
+                    z[x] = p[x][2];
                 }
             });
     }
@@ -358,9 +397,11 @@ struct PixelCaster<'a> {
 }
 
 impl PixelCaster<'_> {
-    /// Pixel `i` through the camera-frame unit ray `dc`.
+    /// What pixel ray `dc` (camera frame, unit) sees through `hit`, before the sensor model,
+    /// and for a pixel that passes the model's cheap validity tests, the scene point its shadow
+    /// ray starts at (`None` for the ideal model, whose hits are all valid).
     #[inline]
-    fn pixel(&self, i: usize, dc: &V3) -> Px {
+    fn pixel(&self, dc: &V3, hit: Option<&SceneHit>) -> (Px, Option<V3>) {
         let nan = f32::NAN;
         let none = Px {
             p: [nan; 3],
@@ -372,8 +413,8 @@ impl PixelCaster<'_> {
         let (scene, origin, emitter) = (self.scene, self.origin, self.emitter);
         let dc = *dc;
         let d = self.rot_sc * dc;
-        let Some(hit) = scene.cast(&origin, &d, self.tmax) else {
-            return none;
+        let Some(hit) = hit else {
+            return (none, None);
         };
         let inst = &scene.instances[hit.instance];
         let pc = dc * hit.t; // camera frame
@@ -405,7 +446,7 @@ impl PixelCaster<'_> {
         }
         let intensity = (255.0 * (0.08 + 0.92 * albedo * cos_light as f64)).clamp(0.0, 255.0) as u8;
         let n_c = self.rot_cs * n_s;
-        let mut out = Px {
+        let out = Px {
             p: pc.into(),
             n: n_c.into(),
             z_true: pc.z,
@@ -413,45 +454,38 @@ impl PixelCaster<'_> {
             label: inst.label,
         };
         let z = pc.z as f64;
-        let key = i as u64;
-        let valid = match self.model {
-            Model::Ideal => true,
+        let needs_shadow = match self.model {
+            Model::Ideal => false,
             Model::StructuredLight(s) => {
-                // The cheap tests first: a steep, mirrored or out-of-range pixel needs no
-                // shadow ray.
+                // A steep, mirrored or out-of-range pixel needs no shadow ray.
                 let steep = (cos_view as f64) < s.max_incidence.cos()
                     || (cos_light as f64) < s.max_incidence.cos();
                 let mirror = inst.material.specular && {
                     let r = n_s * (2.0 * n_s.dot(&to_light)) - to_light;
                     (r.dot(&(-d)) as f64) > s.specular_cone.cos()
                 };
-                let ok = !steep
-                    && !mirror
-                    && z >= s.min_range
-                    && z <= s.max_range
-                    && !scene.occluded(&ps, &emitter, 1e-4);
-                if ok {
-                    let sigma = s.noise_a + s.noise_b * z * z;
-                    let zn = z + sigma * gauss(self.seed, key);
-                    out.p = (dc * (zn as f32 / dc.z)).into();
-                }
-                ok
+                !steep && !mirror && z >= s.min_range && z <= s.max_range
             }
-            Model::Realsense(r) => {
-                let ok =
-                    z >= r.min_range && z <= r.max_range && !scene.occluded(&ps, &emitter, 1e-4);
-                if ok {
-                    let zn = z + r.depth_rms(z, self.fpix) * gauss(self.seed, key);
-                    out.p = (dc * (zn as f32 / dc.z)).into();
-                }
-                ok
-            }
+            Model::Realsense(r) => z >= r.min_range && z <= r.max_range,
         };
-        if !valid {
-            out.p = [nan; 3];
-            out.n = [nan; 3];
-        }
-        out
+        (out, needs_shadow.then_some(ps))
+    }
+
+    /// Adds the model's depth noise (keyed by pixel index `i`) to the valid point `p`, the
+    /// noise-free hit along pixel ray `dc`.
+    #[inline]
+    fn measure(&self, i: usize, dc: &V3, p: &mut [f32; 3]) {
+        let z = p[2] as f64;
+        let key = i as u64;
+        let zn = match self.model {
+            Model::Ideal => return,
+            Model::StructuredLight(s) => {
+                let sigma = s.noise_a + s.noise_b * z * z;
+                z + sigma * gauss(self.seed, key)
+            }
+            Model::Realsense(r) => z + r.depth_rms(z, self.fpix) * gauss(self.seed, key),
+        };
+        *p = (dc * (zn as f32 / dc.z)).into();
     }
 }
 

@@ -1,0 +1,617 @@
+//! Casting every ray of a frame that shares one origin (a camera centre, or a projector that
+//! every shadow ray ends at) at once, with a projective grid instead of one hierarchy traversal
+//! per ray.
+//!
+//! From a viewpoint, a ray with view-frame direction `d` (d.z > 0) has the projective
+//! coordinate `q = (d.x / d.z, d.y / d.z)`, and so has every point on it. A triangle can only
+//! be hit by rays whose `q` lies in the projection of the triangle (clipped to the half-space in
+//! front of the viewpoint), so each triangle is binned, by the box of that projection grown by
+//! a margin larger than any rounding, on a uniform grid over the frame's `q` range. The image is
+//! cut into tiles; a tile gathers the triangles whose boxes overlap its pixels' `q` box, and
+//! each pixel tests those whose box contains its `q`.
+//!
+//! The tests are exactly [`Scene::cast`]'s and [`Scene::occluded`]'s: the same ray in each
+//! instance's frame, the same [`intersect`] on the same triangles, the same `t` limits, the
+//! nearest hit with ties to the lowest instance index. The grid only decides which triangles
+//! are tested, so a result can differ from the hierarchy's only where its box tests and the
+//! triangle test disagree by a rounding (a ray through a shared edge or a box face).
+
+use super::bvh::{intersect, Scene, SceneHit};
+use nalgebra::{Point3, UnitQuaternion, Vector3};
+use rayon::prelude::*;
+
+type V3 = Vector3<f32>;
+type D3 = Vector3<f64>;
+
+/// Tile edge (pixels).
+const TILE: usize = 16;
+/// Grid cells per axis over the frame's `q` range.
+const GRID: usize = 128;
+/// Triangles are clipped to `z ≥ Z_NEAR` (view frame). Rays that take the grid have
+/// `d.z ≥ MIN_DZ` and hits have `t > 1e-6`, so every hit lies at `z > 1e-7`.
+const Z_NEAR: f64 = 1e-8;
+/// Rays closer than this (cosine) to the viewpoint's image plane are cast one at a time: their
+/// `q` would stretch the grid over a huge range.
+const MIN_DZ: f32 = 0.1;
+
+/// `[x0, y0, x1, y1]` in projective coordinates.
+type QBox = [f32; 4];
+
+const EMPTY: QBox = [
+    f32::INFINITY,
+    f32::INFINITY,
+    f32::NEG_INFINITY,
+    f32::NEG_INFINITY,
+];
+
+fn grow(b: &mut QBox, q: [f32; 2]) {
+    b[0] = b[0].min(q[0]);
+    b[1] = b[1].min(q[1]);
+    b[2] = b[2].max(q[0]);
+    b[3] = b[3].max(q[1]);
+}
+
+fn overlaps(a: &QBox, b: &QBox) -> bool {
+    a[0] <= b[2] && b[0] <= a[2] && a[1] <= b[3] && b[1] <= a[3]
+}
+
+#[inline]
+fn contains(b: &QBox, q: [f32; 2]) -> bool {
+    q[0] >= b[0] && q[0] <= b[2] && q[1] >= b[1] && q[1] <= b[3]
+}
+
+/// The projective coordinate of view-frame direction `d`, if it takes the grid.
+#[inline]
+fn project_ray(d: &V3) -> Option<[f32; 2]> {
+    let n = d.norm();
+    (d.z >= MIN_DZ * n).then(|| [d.x / d.z, d.y / d.z])
+}
+
+/// The scene's triangles, numbered instance-major and BVH-slot-minor: ascending number is the
+/// order ties are broken in.
+struct Tris<'a> {
+    tri: Vec<&'a [V3; 3]>,
+    inst: Vec<u32>,
+}
+
+impl<'a> Tris<'a> {
+    fn new(scene: &'a Scene) -> Self {
+        let mut tri = Vec::new();
+        let mut inst = Vec::new();
+        for (i, instance) in scene.instances.iter().enumerate() {
+            for t in instance.mesh.slot_triangles() {
+                tri.push(t);
+                inst.push(i as u32);
+            }
+        }
+        Tris { tri, inst }
+    }
+}
+
+/// The scene's triangles binned by their projection from one viewpoint.
+struct Grid {
+    lo: [f64; 2],
+    scale: [f64; 2],
+    /// Per triangle, its grown projection box (only meaningful for binned triangles).
+    boxes: Vec<QBox>,
+    /// Per triangle, a lower bound of its points' view-frame z (so of a ray's `t` to it, and
+    /// below any rounding of that `t`): candidates are tested nearest first and a pixel stops
+    /// at the first one beyond its nearest hit (or its shadow ray's end).
+    zlo: Vec<f32>,
+    /// Per triangle, its cone from the viewpoint (see [`Cone`]).
+    cones: Vec<Cone>,
+    /// CSR: cell `c` holds `items[start[c]..start[c + 1]]`.
+    start: Vec<u32>,
+    items: Vec<u32>,
+}
+
+impl Grid {
+    /// Bins every triangle whose projection from `origin` (scene frame; `rot` turns scene
+    /// directions into the view frame) overlaps `range` and that has a point with
+    /// `z ≤ zmax` in front of the viewpoint.
+    fn build(
+        scene: &Scene,
+        tris: &Tris,
+        origin: &V3,
+        rot: &UnitQuaternion<f32>,
+        range: &QBox,
+        zmax: f64,
+    ) -> Grid {
+        let origin: D3 = origin.cast();
+        let rot: UnitQuaternion<f64> = rot.cast();
+        let poses: Vec<_> = (0..scene.instances.len())
+            .map(|i| {
+                let to_scene = scene.to_scene(i).cast::<f64>();
+                // Rotation and translation straight into the view frame.
+                let r = rot * to_scene.rotation;
+                let t = rot * (to_scene.translation.vector - origin);
+                let scale = 1.0 + origin.norm() + to_scene.translation.vector.norm();
+                (r, t, scale)
+            })
+            .collect();
+        let projected: Vec<Option<(QBox, f32, Cone)>> = (0..tris.tri.len())
+            .into_par_iter()
+            .map(|g| {
+                let (r, t, scale) = &poses[tris.inst[g] as usize];
+                let (b, z, c) = project_triangle(tris.tri[g], r, t, *scale, zmax)?;
+                overlaps(&b, range).then_some((b, z, c))
+            })
+            .collect();
+        let zlo = projected
+            .iter()
+            .map(|p| p.map_or(f32::INFINITY, |p| p.1))
+            .collect();
+        let cones = projected
+            .iter()
+            .map(|p| p.map_or(Cone::NONE, |p| p.2))
+            .collect();
+        let boxes: Vec<Option<QBox>> = projected.into_iter().map(|p| p.map(|p| p.0)).collect();
+        let span = |k: usize| (range[k + 2] as f64 - range[k] as f64).max(1e-9);
+        let lo = [range[0] as f64, range[1] as f64];
+        let scale = [GRID as f64 / span(0), GRID as f64 / span(1)];
+        let cells = |b: &QBox| {
+            let c = |v: f32, k: usize| {
+                ((v as f64 - lo[k]) * scale[k])
+                    .floor()
+                    .clamp(0.0, (GRID - 1) as f64) as usize
+            };
+            (c(b[0], 0), c(b[1], 1), c(b[2], 0), c(b[3], 1))
+        };
+        let mut count = vec![0u32; GRID * GRID + 1];
+        for b in boxes.iter().flatten() {
+            let (x0, y0, x1, y1) = cells(b);
+            for y in y0..=y1 {
+                for c in &mut count[y * GRID + x0..=y * GRID + x1] {
+                    *c += 1;
+                }
+            }
+        }
+        let mut start = vec![0u32; GRID * GRID + 1];
+        for c in 0..GRID * GRID {
+            start[c + 1] = start[c] + count[c];
+        }
+        let mut fill = start.clone();
+        let mut items = vec![0u32; start[GRID * GRID] as usize];
+        for (g, b) in boxes.iter().enumerate() {
+            let Some(b) = b else { continue };
+            let (x0, y0, x1, y1) = cells(b);
+            for y in y0..=y1 {
+                for c in y * GRID + x0..=y * GRID + x1 {
+                    items[fill[c] as usize] = g as u32;
+                    fill[c] += 1;
+                }
+            }
+        }
+        Grid {
+            lo,
+            scale,
+            boxes: boxes.into_iter().map(|b| b.unwrap_or(EMPTY)).collect(),
+            zlo,
+            cones,
+            start,
+            items,
+        }
+    }
+
+    /// The triangles whose boxes overlap `tb`, nearest (`zlo`) first, equal `zlo` by
+    /// ascending number. `stamp` (one slot per triangle)
+    /// dedupes triangles binned in several cells; `tag` must differ from every tag this `stamp`
+    /// has seen.
+    fn gather(&self, tb: &QBox, stamp: &mut [u32], tag: u32, out: &mut Vec<u32>) {
+        out.clear();
+        let c = |v: f32, k: usize| {
+            ((v as f64 - self.lo[k]) * self.scale[k])
+                .floor()
+                .clamp(0.0, (GRID - 1) as f64) as usize
+        };
+        let (x0, y0, x1, y1) = (c(tb[0], 0), c(tb[1], 1), c(tb[2], 0), c(tb[3], 1));
+        for y in y0..=y1 {
+            let cells = y * GRID + x0..=y * GRID + x1;
+            let items = &self.items
+                [self.start[*cells.start()] as usize..self.start[cells.end() + 1] as usize];
+            for &g in items {
+                let s = &mut stamp[g as usize];
+                if *s != tag {
+                    *s = tag;
+                    if overlaps(&self.boxes[g as usize], tb)
+                        && self.cones[g as usize].admits_box(tb)
+                    {
+                        out.push(g);
+                    }
+                }
+            }
+        }
+        out.sort_unstable_by(|&a, &b| {
+            self.zlo[a as usize]
+                .total_cmp(&self.zlo[b as usize])
+                .then(a.cmp(&b))
+        });
+    }
+}
+
+/// The directions from the viewpoint that can hit a triangle: `d · n[k] ≥ −margin` for its
+/// three side planes through the viewpoint (unit normals, inward), a test that, unlike the
+/// box, is as tight for a long thin triangle or one crossing `z = 0` as for any other.
+#[derive(Clone, Copy, Debug)]
+struct Cone {
+    n: [V3; 3],
+    margin: f32,
+}
+
+impl Cone {
+    /// Admits no direction (for triangles not binned).
+    const NONE: Cone = Cone {
+        n: [V3::new(0.0, 0.0, 0.0); 3],
+        margin: -1.0,
+    };
+
+    /// Whether unit view-frame direction `d` may hit the triangle.
+    #[inline]
+    fn admits(&self, d: &V3) -> bool {
+        self.n.iter().all(|n| n.dot(d) >= -self.margin)
+    }
+
+    /// Whether some direction through `tb` (projective box) may hit the triangle: false only
+    /// when one side plane rejects the whole box. `n · (q, 1)` is linear and `|(q, 1)|` convex
+    /// in `q`, so their maxima over the box lie at its corners.
+    fn admits_box(&self, tb: &QBox) -> bool {
+        let corners = [
+            [tb[0], tb[1]],
+            [tb[2], tb[1]],
+            [tb[0], tb[3]],
+            [tb[2], tb[3]],
+        ];
+        let len = corners
+            .iter()
+            .map(|q| (q[0] * q[0] + q[1] * q[1] + 1.0).sqrt())
+            .fold(0.0, f32::max);
+        self.n.iter().all(|n| {
+            let most = corners
+                .iter()
+                .map(|q| n.x * q[0] + n.y * q[1] + n.z)
+                .fold(f32::NEG_INFINITY, f32::max);
+            // A small relative slack for the f32 evaluation itself.
+            most + self.margin * len * 1.001 + 1e-6 * len >= 0.0
+        })
+    }
+
+    /// The cone of view-frame triangle `p`; `err` bounds the rounding of positions.
+    fn new(p: &[D3; 3], err: f64) -> Cone {
+        let det = p[0].dot(&p[1].cross(&p[2]));
+        let sign = if det < 0.0 { -1.0 } else { 1.0 };
+        let n = [0, 1, 2].map(|k| {
+            let c = p[(k + 1) % 3].cross(&p[(k + 2) % 3]) * sign;
+            let l = c.norm();
+            // Viewpoint and edge collinear: the side plane is undefined; admit all.
+            if l > 1e-300 {
+                (c / l).cast::<f32>()
+            } else {
+                V3::zeros()
+            }
+        });
+        // The plane's distance from the viewpoint bounds every point's: a hit's direction is
+        // off by at most err/dist plus the ray's own turn; the margin is ten times that.
+        let normal = (p[1] - p[0]).cross(&(p[2] - p[0]));
+        let dist = det.abs() / normal.norm().max(1e-300);
+        let margin = (1e-5 + 10.0 * err / dist.max(1e-300)).min(1e30);
+        Cone {
+            n,
+            margin: margin as f32,
+        }
+    }
+}
+
+/// The box of the projection of triangle `[v0, e1, e2]` (instance frame; `r`, `t` take
+/// instance points to the view frame), clipped to `z ≥ Z_NEAR`, grown by more than any rounding
+/// in the ray casts, and a lower bound of its z; `None` if no part of it lies at
+/// `Z_NEAR ≤ z ≤ zmax`.
+fn project_triangle(
+    tri: &[V3; 3],
+    r: &UnitQuaternion<f64>,
+    t: &D3,
+    scale: f64,
+    zmax: f64,
+) -> Option<(QBox, f32, Cone)> {
+    let v0: D3 = tri[0].cast();
+    let local = [v0, v0 + tri[1].cast::<f64>(), v0 + tri[2].cast::<f64>()];
+    let p = local.map(|v| r * v + t);
+    if p.iter().all(|p| p.z < Z_NEAR) || p.iter().all(|p| p.z > zmax) {
+        return None;
+    }
+    // Sutherland–Hodgman against the one plane z = Z_NEAR.
+    let mut poly = [D3::zeros(); 4];
+    let mut m = 0;
+    for k in 0..3 {
+        let (a, b) = (p[k], p[(k + 1) % 3]);
+        if a.z >= Z_NEAR {
+            poly[m] = a;
+            m += 1;
+        }
+        if (a.z >= Z_NEAR) != (b.z >= Z_NEAR) {
+            let s = (Z_NEAR - a.z) / (b.z - a.z);
+            let mut c = a + (b - a) * s;
+            c.z = Z_NEAR;
+            poly[m] = c;
+            m += 1;
+        }
+    }
+    let (mut x0, mut y0, mut x1, mut y1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+    let mut zmin = f64::MAX;
+    for c in &poly[..m] {
+        let z = c.z.max(Z_NEAR);
+        let (qx, qy) = (c.x / z, c.y / z);
+        x0 = x0.min(qx);
+        y0 = y0.min(qy);
+        x1 = x1.max(qx);
+        y1 = y1.max(qy);
+        zmin = zmin.min(z);
+    }
+    // Rounding in the f32 casts moves a hit by a few ulps of the coordinates' magnitude
+    // (`scale` bounds them, with the mesh's extent) and turns the ray by a few ulps: in q that
+    // is at most ~1e-6·scale/z + 1e-6·(1 + |q|). The margin is ten times that.
+    let extent = local.iter().map(|v| v.norm()).fold(0.0, f64::max);
+    let qa = 1.0 + x0.abs().max(x1.abs()).max(y0.abs()).max(y1.abs());
+    let margin = 1e-5 * qa + 1e-5 * (scale + extent) * qa / zmin;
+    // Distances: a hit's t ≥ its z, less the same rounding.
+    let zlo = zmin * (1.0 - 1e-5) - 1e-5 * (scale + extent);
+    Some((
+        [
+            (x0 - margin) as f32,
+            (y0 - margin) as f32,
+            (x1 + margin) as f32,
+            (y1 + margin) as f32,
+        ],
+        zlo as f32,
+        Cone::new(&p, 1e-6 * (scale + extent)),
+    ))
+}
+
+/// Runs `f(i, candidates)` for every pixel `i` with a projective coordinate (`q[i]` not NaN),
+/// writing `out[i]`; the candidates are all the triangles whose boxes contain `q[i]`, and more,
+/// in [`Grid::gather`]'s order.
+fn for_tiles<T: Send>(
+    grid: &Grid,
+    ntris: usize,
+    q: &[[f32; 2]],
+    width: usize,
+    out: &mut [T],
+    f: impl Fn(usize, &[u32], [f32; 2]) -> T + Sync,
+) {
+    if width == 0 {
+        return;
+    }
+    let tiles_x = width.div_ceil(TILE);
+    out.par_chunks_mut(TILE * width).enumerate().for_each_init(
+        || (vec![0u32; ntris], Vec::new()),
+        |(stamp, cands), (ty, rows)| {
+            let y0 = ty * TILE;
+            let nrows = rows.len() / width;
+            for tx in 0..tiles_x {
+                let xs = tx * TILE..((tx + 1) * TILE).min(width);
+                let mut tb = EMPTY;
+                for y in 0..nrows {
+                    for x in xs.clone() {
+                        let qi = q[(y0 + y) * width + x];
+                        if !qi[0].is_nan() {
+                            grow(&mut tb, qi);
+                        }
+                    }
+                }
+                if tb[0] > tb[2] {
+                    continue;
+                }
+                let tag = (ty * tiles_x + tx + 1) as u32;
+                grid.gather(&tb, stamp, tag, cands);
+                for y in 0..nrows {
+                    for x in xs.clone() {
+                        let i = (y0 + y) * width + x;
+                        let qi = q[i];
+                        if !qi[0].is_nan() {
+                            rows[y * width + x] = f(i, cands, qi);
+                        }
+                    }
+                }
+            }
+        },
+    );
+}
+
+fn range_of(q: &[[f32; 2]]) -> QBox {
+    q.par_iter()
+        .filter(|q| !q[0].is_nan())
+        .fold(
+            || EMPTY,
+            |mut b, q| {
+                grow(&mut b, *q);
+                b
+            },
+        )
+        .reduce(
+            || EMPTY,
+            |mut a, b| {
+                grow(&mut a, [b[0], b[1]]);
+                grow(&mut a, [b[2], b[3]]);
+                a
+            },
+        )
+}
+
+/// [`Scene::cast`] of the ray from `origin` along `rot_sc · rays[i]` for every pixel `i`
+/// (`rays`: unit, camera frame, row-major with `width` per row; `origin` scene frame).
+pub(crate) fn cast_frame(
+    scene: &Scene,
+    origin: &V3,
+    rot_sc: &UnitQuaternion<f32>,
+    rays: &[V3],
+    width: usize,
+    tmax: f32,
+) -> Vec<Option<SceneHit>> {
+    let nan = [f32::NAN; 2];
+    let q: Vec<[f32; 2]> = rays
+        .par_iter()
+        .map(|dc| project_ray(dc).unwrap_or(nan))
+        .collect();
+    let tris = Tris::new(scene);
+    let range = range_of(&q);
+    let mut hits: Vec<Option<SceneHit>> = vec![None; rays.len()];
+    if range[0] <= range[2] {
+        // Every point at distance t < tmax has z < tmax.
+        let grid = Grid::build(
+            scene,
+            &tris,
+            origin,
+            &rot_sc.inverse(),
+            &range,
+            tmax as f64 * 1.01,
+        );
+        let lo: Vec<V3> = (0..scene.instances.len())
+            .map(|i| (scene.to_local(i) * Point3::from(*origin)).coords)
+            .collect();
+        for_tiles(
+            &grid,
+            tris.tri.len(),
+            &q,
+            width,
+            &mut hits,
+            |i, cands, qi| {
+                let d = rot_sc * rays[i];
+                let mut best: Option<(u32, f32, V3)> = None;
+                let mut tbest = tmax;
+                let mut cur = u32::MAX;
+                let mut ld = V3::zeros();
+                for &g in cands {
+                    if grid.zlo[g as usize] > tbest {
+                        // This and every later candidate lie beyond the nearest hit.
+                        break;
+                    }
+                    if !contains(&grid.boxes[g as usize], qi)
+                        || !grid.cones[g as usize].admits(&rays[i])
+                    {
+                        continue;
+                    }
+                    let inst = tris.inst[g as usize];
+                    if inst != cur {
+                        cur = inst;
+                        ld = scene.to_local(inst as usize).rotation * d;
+                    }
+                    if let Some(t) = intersect(tris.tri[g as usize], &lo[inst as usize], &ld) {
+                        // The nearest hit below tmax; an equal t goes to the lower number, so to
+                        // the lower instance (as `Scene::cast`) and within it the lower slot.
+                        let wins = match best {
+                            None => t < tmax,
+                            Some((gb, tb, _)) => t < tb || (t == tb && g < gb),
+                        };
+                        if wins {
+                            tbest = t;
+                            best = Some((g, t, ld));
+                        }
+                    }
+                }
+                let (g, t, ld) = best?;
+                let inst = tris.inst[g as usize] as usize;
+                // As `MeshBvh::cast` and `Scene::cast` build it.
+                let [_, e1, e2] = tris.tri[g as usize];
+                let mut n = e1.cross(e2).normalize();
+                if n.dot(&ld) > 0.0 {
+                    n = -n;
+                }
+                Some(SceneHit {
+                    t,
+                    instance: inst,
+                    normal: scene.to_scene(inst).rotation * n,
+                    local: Point3::from(lo[inst] + ld * t),
+                })
+            },
+        );
+    }
+    // Rays too far off the view axis for the grid.
+    hits.par_iter_mut()
+        .zip(q.par_iter().zip(rays))
+        .filter(|(_, (q, _))| q[0].is_nan())
+        .for_each(|(h, (_, dc))| *h = scene.cast(origin, &(rot_sc * dc), tmax));
+    hits
+}
+
+/// [`Scene::occluded`]`(from[i], emitter, eps)` for every pixel `i` with a point (`None`:
+/// false). `rot_sc` orients the emitter's view frame (its z axis should point at the points);
+/// `width` is the image row length the pixels are tiled by.
+pub(crate) fn occluded_frame(
+    scene: &Scene,
+    emitter: &V3,
+    rot_sc: &UnitQuaternion<f32>,
+    from: &[Option<V3>],
+    width: usize,
+    eps: f32,
+) -> Vec<bool> {
+    let rot_cs = rot_sc.inverse();
+    let nan = [f32::NAN; 2];
+    // Every point of the segment from a point to the emitter has the point's q.
+    let q: Vec<[f32; 2]> = from
+        .par_iter()
+        .map(|p| {
+            p.and_then(|p| project_ray(&(rot_cs * (p - emitter))))
+                .unwrap_or(nan)
+        })
+        .collect();
+    let zmax = from
+        .par_iter()
+        .flatten()
+        .map(|p| (rot_cs * (p - emitter)).z)
+        .reduce(|| 0.0, f32::max) as f64;
+    let tris = Tris::new(scene);
+    let range = range_of(&q);
+    let mut occ = vec![false; from.len()];
+    if range[0] <= range[2] {
+        let grid = Grid::build(scene, &tris, emitter, &rot_cs, &range, zmax * 1.01 + 1e-3);
+        for_tiles(
+            &grid,
+            tris.tri.len(),
+            &q,
+            width,
+            &mut occ,
+            |i, cands, qi| {
+                let a = from[i].expect("pixels with q have a point");
+                // As `Scene::occluded` sets the segment up.
+                let d = emitter - a;
+                let len = d.norm();
+                if len <= 2.0 * eps {
+                    return false;
+                }
+                let d = d / len;
+                let o = a + d * eps;
+                let tmax = len - 2.0 * eps;
+                // The segment's points lie no farther (in the emitter's z) than `a`.
+                let ae = rot_cs * (a - emitter);
+                let za = ae.z;
+                let ue = ae.normalize();
+                let mut cur = u32::MAX;
+                let (mut lo, mut ld) = (V3::zeros(), V3::zeros());
+                for &g in cands {
+                    if grid.zlo[g as usize] > za {
+                        break;
+                    }
+                    if !contains(&grid.boxes[g as usize], qi) || !grid.cones[g as usize].admits(&ue)
+                    {
+                        continue;
+                    }
+                    let inst = tris.inst[g as usize];
+                    if inst != cur {
+                        cur = inst;
+                        let pl = scene.to_local(inst as usize);
+                        lo = (pl * Point3::from(o)).coords;
+                        ld = pl.rotation * d;
+                    }
+                    if intersect(tris.tri[g as usize], &lo, &ld).is_some_and(|t| t < tmax) {
+                        return true;
+                    }
+                }
+                false
+            },
+        );
+    }
+    occ.par_iter_mut()
+        .zip(q.par_iter().zip(from))
+        .filter(|(_, (q, p))| q[0].is_nan() && p.is_some())
+        .for_each(|(o, (_, p))| *o = scene.occluded(&p.unwrap(), emitter, eps));
+    occ
+}
