@@ -615,3 +615,192 @@ pub(crate) fn occluded_frame(
         .for_each(|(o, (_, p))| *o = scene.occluded(&p.unwrap(), emitter, eps));
     occ
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sensors::bvh::{Instance, Material, MeshBvh};
+    use crate::sensors::pixel_rays;
+    use cell_types::Intrinsics;
+    use nalgebra::Isometry3;
+    use programs::mesh::TriMesh;
+    use std::sync::Arc;
+
+    /// Per pixel, [`cast_frame`] against [`Scene::cast`] and [`occluded_frame`] against
+    /// [`Scene::occluded`] (from every hit point, to an emitter at camera-frame
+    /// `(baseline, 0, 0)`): `(pixels, hits, hits that differ, shadow rays, occluded, shadow
+    /// results that differ)`. A hit differs when its instance or `t` does (bit for bit); an equal
+    /// `t` on another triangle (a ray through a shared edge) is allowed to carry that
+    /// triangle's normal.
+    fn compare(
+        scene: &Scene,
+        t_sc: &Isometry3<f32>,
+        rays: &[V3],
+        width: usize,
+        tmax: f32,
+        baseline: f32,
+    ) -> [usize; 6] {
+        let origin = t_sc.translation.vector;
+        let rot = t_sc.rotation;
+        let got = cast_frame(scene, &origin, &rot, rays, width, tmax);
+        let want: Vec<_> = rays
+            .par_iter()
+            .map(|dc| scene.cast(&origin, &(rot * dc), tmax))
+            .collect();
+        let mut hit_diff = 0;
+        let mut hits = 0;
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            match (g, w) {
+                (Some(g), Some(w)) => {
+                    hits += 1;
+                    if g.instance != w.instance || g.t.to_bits() != w.t.to_bits() {
+                        eprintln!("pixel {i}: {g:?} vs {w:?}");
+                        hit_diff += 1;
+                    } else if g.normal == w.normal {
+                        // Same triangle (or an identical one): everything else is identical.
+                        assert_eq!(
+                            g.local.coords.map(f32::to_bits),
+                            w.local.coords.map(f32::to_bits)
+                        );
+                    }
+                }
+                (None, None) => {}
+                _ => {
+                    eprintln!("pixel {i}: {g:?} vs {w:?}");
+                    hit_diff += 1;
+                }
+            }
+        }
+        let emitter = (t_sc * Point3::new(baseline, 0.0, 0.0)).coords;
+        let from: Vec<Option<V3>> = want
+            .iter()
+            .zip(rays)
+            .map(|(h, dc)| h.map(|h| origin + (rot * dc) * h.t))
+            .collect();
+        let got = occluded_frame(scene, &emitter, &rot, &from, width, 1e-4);
+        let want: Vec<bool> = from
+            .par_iter()
+            .map(|p| p.is_some_and(|p| scene.occluded(&p, &emitter, 1e-4)))
+            .collect();
+        let shadow_diff = got.iter().zip(&want).filter(|(g, w)| g != w).count();
+        let occluded = want.iter().filter(|&&o| o).count();
+        [rays.len(), hits, hit_diff, hits, occluded, shadow_diff]
+    }
+
+    #[test]
+    fn frame_casts_match_per_ray_casts_on_demo_cell_views() {
+        use cell_types::cell::CellDescription;
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
+        let desc = CellDescription::load(&path).unwrap();
+        let world = crate::world::World::new(&desc, Some(1)).unwrap();
+        let scene = world.scene();
+        // The zivid's intrinsics (with its lens distortion), full resolution; the render
+        // benchmark's view and one from the side across the whole cell.
+        let k = world.sensor("zivid").unwrap().intrinsics.clone();
+        assert_ne!(k.distortion[0], 0.0);
+        let (w, h) = (k.width.unwrap(), k.height.unwrap());
+        let rays = pixel_rays(&k, w, h);
+        let views = [
+            (Point3::new(0.72, 0.0, 0.60), Point3::new(0.72, 0.0, -0.05)),
+            (Point3::new(-0.6, -1.2, 0.9), Point3::new(0.6, 0.3, 0.0)),
+        ];
+        let mut total = [0usize; 6];
+        for (eye, target) in views {
+            let t = Isometry3::face_towards(&eye, &target, &Vector3::new(-1.0, 0.0, 0.0));
+            let c = compare(&scene, &t.cast(), &rays, w as usize, 3.0, 0.12);
+            eprintln!("view {eye}: [pixels, hits, differ, shadow rays, occluded, differ] {c:?}");
+            for (t, c) in total.iter_mut().zip(c) {
+                *t += c;
+            }
+        }
+        let [pixels, hits, hit_diff, shadows, occluded, shadow_diff] = total;
+        // Mostly geometry in view, some of it in the projector's shadow.
+        assert!(hits > pixels / 2, "{hits} of {pixels}");
+        assert!(occluded > 10_000, "{occluded}");
+        // Only rounding in the hierarchy's box tests could tell the two apart.
+        assert!(
+            hit_diff * 100_000 <= pixels,
+            "{hit_diff} of {pixels} hits differ"
+        );
+        assert!(
+            shadow_diff * 100_000 <= shadows,
+            "{shadow_diff} of {shadows} differ"
+        );
+    }
+
+    #[test]
+    fn frame_casts_clip_geometry_around_the_camera_and_follow_lens_distortion() {
+        // The camera sits inside a box, so most of the box's triangles cross its z = 0 plane;
+        // a large quad, nearly along the view axis, passes 0.2 m beside the camera centre
+        // (crossing z = 0 too) and a small cube stands in front, casting shadows from the
+        // emitter.
+        let room = Arc::new(MeshBvh::new(&TriMesh::cuboid(
+            [-1.0, -0.8, -0.7],
+            [1.2, 0.9, 1.5],
+        )));
+        let mut quad = TriMesh::cuboid([-2.0, -2.0, 0.0], [2.0, 2.0, 0.001]);
+        quad.triangles.truncate(2);
+        let quad = Arc::new(MeshBvh::new(&quad));
+        let cube = Arc::new(MeshBvh::new(&TriMesh::cuboid([0.0; 3], [0.2; 3])));
+        let inst = |mesh: &Arc<MeshBvh>, pose: Isometry3<f64>, label| Instance {
+            mesh: mesh.clone(),
+            pose,
+            label,
+            material: Material::default(),
+            checker: None,
+        };
+        let scene = Scene::new(
+            vec![
+                inst(&room, Isometry3::identity(), 1),
+                inst(
+                    &quad,
+                    Isometry3::new(Vector3::new(0.2, 0.0, 0.02), Vector3::new(0.1, 1.45, 0.1)),
+                    2,
+                ),
+                inst(&cube, Isometry3::translation(-0.3, -0.1, 0.5), 3),
+            ],
+            vec!["none".into(), "room".into(), "quad".into(), "cube".into()],
+        );
+        // Strong barrel distortion and a wide field: the tiles' q boxes are far from the
+        // pixel grid's rectangles.
+        let k = Intrinsics {
+            distortion: [-0.25, 0.05, 0.001, -0.002, 0.0],
+            ..Intrinsics::pinhole(60.0, 62.0, 47.5, 35.5)
+        };
+        let (w, h) = (96usize, 72usize);
+        let mut rays = pixel_rays(&k, w as u32, h as u32);
+        // The last rows: directions all around, some behind the camera, which the grid cannot
+        // take (they are cast one by one).
+        let mut behind = 0;
+        for (j, r) in rays[(h - 8) * w..].iter_mut().enumerate() {
+            let (a, b) = (j as f32 * 0.37, j as f32 * 0.11);
+            *r = V3::new(a.cos() * b.sin(), a.sin() * b.sin(), b.cos()).normalize();
+            behind += (r.z < MIN_DZ) as usize;
+        }
+        assert!(behind > 100, "{behind}");
+        let t_sc = Isometry3::new(
+            Vector3::new(0.02, 0.01, -0.03),
+            Vector3::new(0.1, -0.2, 0.05),
+        );
+        let [pixels, hits, hit_diff, _, occluded, shadow_diff] =
+            compare(&scene, &t_sc.cast(), &rays, w, 10.0, 0.12);
+        // Every ray is inside the room: all hit.
+        assert_eq!(hits, pixels);
+        assert!(occluded > 50, "{occluded}");
+        assert_eq!((hit_diff, shadow_diff), (0, 0));
+        // Both sides of the quad near the camera and the cube are seen.
+        let got = cast_frame(
+            &scene,
+            &t_sc.cast::<f32>().translation.vector,
+            &t_sc.cast::<f32>().rotation,
+            &rays,
+            w,
+            10.0,
+        );
+        for i in 0..3 {
+            let n = got.iter().flatten().filter(|h| h.instance == i).count();
+            assert!(n > 20, "instance {i}: {n} pixels");
+        }
+    }
+}
