@@ -27,6 +27,8 @@ type D3 = Vector3<f64>;
 const TILE: usize = 16;
 /// Grid cells per axis over the frame's `q` range.
 const GRID: usize = 128;
+/// Cells per axis of the blocks a large triangle's cone is tested against first.
+const BLOCK: usize = 8;
 /// Triangles are clipped to `z ≥ Z_NEAR` (view frame). Rays that take the grid have
 /// `d.z ≥ MIN_DZ` and hits have `t > 1e-6`, so every hit lies at `z > 1e-7`.
 const Z_NEAR: f64 = 1e-8;
@@ -141,7 +143,7 @@ impl Grid {
             .iter()
             .map(|p| p.map_or(f32::INFINITY, |p| p.1))
             .collect();
-        let cones = projected
+        let cones: Vec<Cone> = projected
             .iter()
             .map(|p| p.map_or(Cone::NONE, |p| p.2))
             .collect();
@@ -157,29 +159,60 @@ impl Grid {
             };
             (c(b[0], 0), c(b[1], 1), c(b[2], 0), c(b[3], 1))
         };
-        let mut count = vec![0u32; GRID * GRID + 1];
-        for b in boxes.iter().flatten() {
-            let (x0, y0, x1, y1) = cells(b);
-            for y in y0..=y1 {
-                for c in &mut count[y * GRID + x0..=y * GRID + x1] {
-                    *c += 1;
+        // The cells each triangle goes into: those its box overlaps, less those its cone
+        // misses (a long thin or a clipped triangle has a box over far more cells than it
+        // covers). A cell's box is grown by 1 % of a cell, more than the rounding of the cell
+        // index, so a cell holds every triangle that may hit a q it takes.
+        let cell_box = |x: usize, y: usize| -> QBox {
+            [
+                (lo[0] + (x as f64 - 0.01) / scale[0]) as f32,
+                (lo[1] + (y as f64 - 0.01) / scale[1]) as f32,
+                (lo[0] + (x as f64 + 1.01) / scale[0]) as f32,
+                (lo[1] + (y as f64 + 1.01) / scale[1]) as f32,
+            ]
+        };
+        let lists: Vec<Vec<u32>> = boxes
+            .par_iter()
+            .zip(&cones)
+            .map(|(b, cone)| {
+                let Some(b) = b else { return Vec::new() };
+                let (x0, y0, x1, y1) = cells(b);
+                let few = (x1 - x0 + 1) * (y1 - y0 + 1) <= 4;
+                let mut v = Vec::new();
+                // Blocks of BLOCK × BLOCK cells first: a triangle over the whole frame would
+                // otherwise test every cell.
+                for by in (y0..=y1).step_by(BLOCK) {
+                    for bx in (x0..=x1).step_by(BLOCK) {
+                        let (bx1, by1) = ((bx + BLOCK - 1).min(x1), (by + BLOCK - 1).min(y1));
+                        let (c0, c1) = (cell_box(bx, by), cell_box(bx1, by1));
+                        if !few && !cone.admits_box(&[c0[0], c0[1], c1[2], c1[3]]) {
+                            continue;
+                        }
+                        for y in by..=by1 {
+                            for x in bx..=bx1 {
+                                if few || cone.admits_box(&cell_box(x, y)) {
+                                    v.push((y * GRID + x) as u32);
+                                }
+                            }
+                        }
+                    }
                 }
-            }
-        }
+                v
+            })
+            .collect();
         let mut start = vec![0u32; GRID * GRID + 1];
+        for &c in lists.iter().flatten() {
+            start[c as usize + 1] += 1;
+        }
         for c in 0..GRID * GRID {
-            start[c + 1] = start[c] + count[c];
+            start[c + 1] += start[c];
         }
         let mut fill = start.clone();
         let mut items = vec![0u32; start[GRID * GRID] as usize];
-        for (g, b) in boxes.iter().enumerate() {
-            let Some(b) = b else { continue };
-            let (x0, y0, x1, y1) = cells(b);
-            for y in y0..=y1 {
-                for c in y * GRID + x0..=y * GRID + x1 {
-                    items[fill[c] as usize] = g as u32;
-                    fill[c] += 1;
-                }
+        for (g, list) in lists.iter().enumerate() {
+            for &c in list {
+                items[fill[c as usize] as usize] = g as u32;
+                fill[c as usize] += 1;
             }
         }
         Grid {
@@ -366,24 +399,37 @@ fn project_triangle(
     ))
 }
 
+/// What a pixel's loop reads of a candidate triangle, copied per tile so that the loop streams
+/// through one array.
+#[derive(Clone, Copy)]
+struct Cand {
+    b: QBox,
+    zlo: f32,
+    /// Triangle number and its instance.
+    g: u32,
+    inst: u32,
+    cone: Cone,
+}
+
 /// Runs `f(i, candidates)` for every pixel `i` with a projective coordinate (`q[i]` not NaN),
 /// writing `out[i]`; the candidates are all the triangles whose boxes contain `q[i]`, and more,
 /// in [`Grid::gather`]'s order.
 fn for_tiles<T: Send>(
     grid: &Grid,
-    ntris: usize,
+
     q: &[[f32; 2]],
     width: usize,
     out: &mut [T],
-    f: impl Fn(usize, &[u32], [f32; 2]) -> T + Sync,
+    tris: &Tris,
+    f: impl Fn(usize, &[Cand], [f32; 2]) -> T + Sync,
 ) {
     if width == 0 {
         return;
     }
     let tiles_x = width.div_ceil(TILE);
     out.par_chunks_mut(TILE * width).enumerate().for_each_init(
-        || (vec![0u32; ntris], Vec::new()),
-        |(stamp, cands), (ty, rows)| {
+        || (vec![0u32; tris.tri.len()], Vec::new(), Vec::new()),
+        |(stamp, ids, cands), (ty, rows)| {
             let y0 = ty * TILE;
             let nrows = rows.len() / width;
             for tx in 0..tiles_x {
@@ -401,7 +447,15 @@ fn for_tiles<T: Send>(
                     continue;
                 }
                 let tag = (ty * tiles_x + tx + 1) as u32;
-                grid.gather(&tb, stamp, tag, cands);
+                grid.gather(&tb, stamp, tag, ids);
+                cands.clear();
+                cands.extend(ids.iter().map(|&g| Cand {
+                    b: grid.boxes[g as usize],
+                    zlo: grid.zlo[g as usize],
+                    g,
+                    inst: tris.inst[g as usize],
+                    cone: grid.cones[g as usize],
+                }));
                 for y in 0..nrows {
                     for x in xs.clone() {
                         let i = (y0 + y) * width + x;
@@ -453,7 +507,9 @@ pub(crate) fn cast_frame(
         .collect();
     let tris = Tris::new(scene);
     let range = range_of(&q);
-    let mut hits: Vec<Option<SceneHit>> = vec![None; rays.len()];
+    // Filled in parallel: a frame's hits are tens of MB, and `None` is not all-zero bytes.
+    let mut hits: Vec<Option<SceneHit>> = Vec::with_capacity(rays.len());
+    hits.par_extend(rayon::iter::repeat_n(None, rays.len()));
     if range[0] <= range[2] {
         // Every point at distance t < tmax has z < tmax.
         let grid = Grid::build(
@@ -467,62 +523,53 @@ pub(crate) fn cast_frame(
         let lo: Vec<V3> = (0..scene.instances.len())
             .map(|i| (scene.to_local(i) * Point3::from(*origin)).coords)
             .collect();
-        for_tiles(
-            &grid,
-            tris.tri.len(),
-            &q,
-            width,
-            &mut hits,
-            |i, cands, qi| {
-                let d = rot_sc * rays[i];
-                let mut best: Option<(u32, f32, V3)> = None;
-                let mut tbest = tmax;
-                let mut cur = u32::MAX;
-                let mut ld = V3::zeros();
-                for &g in cands {
-                    if grid.zlo[g as usize] > tbest {
-                        // This and every later candidate lie beyond the nearest hit.
-                        break;
-                    }
-                    if !contains(&grid.boxes[g as usize], qi)
-                        || !grid.cones[g as usize].admits(&rays[i])
-                    {
-                        continue;
-                    }
-                    let inst = tris.inst[g as usize];
-                    if inst != cur {
-                        cur = inst;
-                        ld = scene.to_local(inst as usize).rotation * d;
-                    }
-                    if let Some(t) = intersect(tris.tri[g as usize], &lo[inst as usize], &ld) {
-                        // The nearest hit below tmax; an equal t goes to the lower number, so to
-                        // the lower instance (as `Scene::cast`) and within it the lower slot.
-                        let wins = match best {
-                            None => t < tmax,
-                            Some((gb, tb, _)) => t < tb || (t == tb && g < gb),
-                        };
-                        if wins {
-                            tbest = t;
-                            best = Some((g, t, ld));
-                        }
+        for_tiles(&grid, &q, width, &mut hits, &tris, |i, cands, qi| {
+            let d = rot_sc * rays[i];
+            let mut best: Option<(u32, f32, V3)> = None;
+            let mut tbest = tmax;
+            let mut cur = u32::MAX;
+            let mut ld = V3::zeros();
+            for c in cands {
+                if c.zlo > tbest {
+                    // This and every later candidate lie beyond the nearest hit.
+                    break;
+                }
+                if !contains(&c.b, qi) || !c.cone.admits(&rays[i]) {
+                    continue;
+                }
+                let (g, inst) = (c.g, c.inst);
+                if inst != cur {
+                    cur = inst;
+                    ld = scene.to_local(inst as usize).rotation * d;
+                }
+                if let Some(t) = intersect(tris.tri[g as usize], &lo[inst as usize], &ld) {
+                    // The nearest hit below tmax; an equal t goes to the lower number, so to
+                    // the lower instance (as `Scene::cast`) and within it the lower slot.
+                    let wins = match best {
+                        None => t < tmax,
+                        Some((gb, tb, _)) => t < tb || (t == tb && g < gb),
+                    };
+                    if wins {
+                        tbest = t;
+                        best = Some((g, t, ld));
                     }
                 }
-                let (g, t, ld) = best?;
-                let inst = tris.inst[g as usize] as usize;
-                // As `MeshBvh::cast` and `Scene::cast` build it.
-                let [_, e1, e2] = tris.tri[g as usize];
-                let mut n = e1.cross(e2).normalize();
-                if n.dot(&ld) > 0.0 {
-                    n = -n;
-                }
-                Some(SceneHit {
-                    t,
-                    instance: inst,
-                    normal: scene.to_scene(inst).rotation * n,
-                    local: Point3::from(lo[inst] + ld * t),
-                })
-            },
-        );
+            }
+            let (g, t, ld) = best?;
+            let inst = tris.inst[g as usize] as usize;
+            // As `MeshBvh::cast` and `Scene::cast` build it.
+            let [_, e1, e2] = tris.tri[g as usize];
+            let mut n = e1.cross(e2).normalize();
+            if n.dot(&ld) > 0.0 {
+                n = -n;
+            }
+            Some(SceneHit {
+                t,
+                instance: inst,
+                normal: scene.to_scene(inst).rotation * n,
+                local: Point3::from(lo[inst] + ld * t),
+            })
+        });
     }
     // Rays too far off the view axis for the grid.
     hits.par_iter_mut()
@@ -563,51 +610,43 @@ pub(crate) fn occluded_frame(
     let mut occ = vec![false; from.len()];
     if range[0] <= range[2] {
         let grid = Grid::build(scene, &tris, emitter, &rot_cs, &range, zmax * 1.01 + 1e-3);
-        for_tiles(
-            &grid,
-            tris.tri.len(),
-            &q,
-            width,
-            &mut occ,
-            |i, cands, qi| {
-                let a = from[i].expect("pixels with q have a point");
-                // As `Scene::occluded` sets the segment up.
-                let d = emitter - a;
-                let len = d.norm();
-                if len <= 2.0 * eps {
-                    return false;
+        for_tiles(&grid, &q, width, &mut occ, &tris, |i, cands, qi| {
+            let a = from[i].expect("pixels with q have a point");
+            // As `Scene::occluded` sets the segment up.
+            let d = emitter - a;
+            let len = d.norm();
+            if len <= 2.0 * eps {
+                return false;
+            }
+            let d = d / len;
+            let o = a + d * eps;
+            let tmax = len - 2.0 * eps;
+            // The segment's points lie no farther (in the emitter's z) than `a`.
+            let ae = rot_cs * (a - emitter);
+            let za = ae.z;
+            let ue = ae.normalize();
+            let mut cur = u32::MAX;
+            let (mut lo, mut ld) = (V3::zeros(), V3::zeros());
+            for c in cands {
+                if c.zlo > za {
+                    break;
                 }
-                let d = d / len;
-                let o = a + d * eps;
-                let tmax = len - 2.0 * eps;
-                // The segment's points lie no farther (in the emitter's z) than `a`.
-                let ae = rot_cs * (a - emitter);
-                let za = ae.z;
-                let ue = ae.normalize();
-                let mut cur = u32::MAX;
-                let (mut lo, mut ld) = (V3::zeros(), V3::zeros());
-                for &g in cands {
-                    if grid.zlo[g as usize] > za {
-                        break;
-                    }
-                    if !contains(&grid.boxes[g as usize], qi) || !grid.cones[g as usize].admits(&ue)
-                    {
-                        continue;
-                    }
-                    let inst = tris.inst[g as usize];
-                    if inst != cur {
-                        cur = inst;
-                        let pl = scene.to_local(inst as usize);
-                        lo = (pl * Point3::from(o)).coords;
-                        ld = pl.rotation * d;
-                    }
-                    if intersect(tris.tri[g as usize], &lo, &ld).is_some_and(|t| t < tmax) {
-                        return true;
-                    }
+                if !contains(&c.b, qi) || !c.cone.admits(&ue) {
+                    continue;
                 }
-                false
-            },
-        );
+                let (g, inst) = (c.g, c.inst);
+                if inst != cur {
+                    cur = inst;
+                    let pl = scene.to_local(inst as usize);
+                    lo = (pl * Point3::from(o)).coords;
+                    ld = pl.rotation * d;
+                }
+                if intersect(tris.tri[g as usize], &lo, &ld).is_some_and(|t| t < tmax) {
+                    return true;
+                }
+            }
+            false
+        });
     }
     occ.par_iter_mut()
         .zip(q.par_iter().zip(from))

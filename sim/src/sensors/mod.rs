@@ -252,6 +252,10 @@ pub fn render_with_rays(
         baseline,
         tmax: max_range as f32 * 1.5,
         fpix: (k.fx + k.fy) / 2.0,
+        cos_limits: match model {
+            Model::StructuredLight(s) => (s.max_incidence.cos(), s.specular_cone.cos()),
+            _ => (0.0, 0.0),
+        },
         model,
         seed,
     };
@@ -267,7 +271,8 @@ pub fn render_with_rays(
     let mut intensity = vec![0u8; n];
     let mut labels = vec![0u16; n];
     // The scene point of every pixel that still needs its shadow ray.
-    let mut shadow_from: Vec<Option<V3>> = vec![None; n];
+    let mut shadow_from: Vec<Option<V3>> = Vec::with_capacity(n);
+    shadow_from.par_extend(rayon::iter::repeat_n(None, n));
     if w > 0 {
         (
             points.par_chunks_mut(w),
@@ -392,6 +397,8 @@ struct PixelCaster<'a> {
     tmax: f32,
     /// Mean focal length (pixels).
     fpix: f64,
+    /// Structured light: cosines of `max_incidence` and `specular_cone`.
+    cos_limits: (f64, f64),
     model: &'a Model,
     seed: u64,
 }
@@ -458,11 +465,11 @@ impl PixelCaster<'_> {
             Model::Ideal => false,
             Model::StructuredLight(s) => {
                 // A steep, mirrored or out-of-range pixel needs no shadow ray.
-                let steep = (cos_view as f64) < s.max_incidence.cos()
-                    || (cos_light as f64) < s.max_incidence.cos();
+                let (cos_incidence, cos_specular) = self.cos_limits;
+                let steep = (cos_view as f64) < cos_incidence || (cos_light as f64) < cos_incidence;
                 let mirror = inst.material.specular && {
                     let r = n_s * (2.0 * n_s.dot(&to_light)) - to_light;
-                    (r.dot(&(-d)) as f64) > s.specular_cone.cos()
+                    (r.dot(&(-d)) as f64) > cos_specular
                 };
                 !steep && !mirror && z >= s.min_range && z <= s.max_range
             }
