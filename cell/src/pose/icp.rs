@@ -426,15 +426,14 @@ fn skew(a: &Vector3<f64>) -> Matrix3<f64> {
 
 /// One update `dT` (scene frame, applied on the left: T ← dT·T) for the given correspondences.
 fn step(
-    method: Method,
-    kernel: Kernel,
-    point_weight: f64,
+    layer: &Layer,
     model: &Model,
     target: &Target,
     normals: Option<&Vec<[f32; 3]>>,
     t: &Isometry3<f64>,
     corr: &[Corr],
 ) -> Option<Isometry3<f64>> {
+    let (method, kernel, point_weight) = (layer.method, layer.kernel, layer.point_weight);
     let src: Vec<Vector3<f64>> = corr
         .iter()
         .map(|c| (t * Point3::from(v3(&model.points[c.src as usize]))).coords)
@@ -638,16 +637,7 @@ pub fn register(
                 });
             }
             let (_, rmse) = stats(&corr, visible.len());
-            let Some(dt) = step(
-                layer.method,
-                layer.kernel,
-                layer.point_weight,
-                model,
-                target,
-                normals,
-                &t,
-                &corr,
-            ) else {
+            let Some(dt) = step(layer, model, target, normals, &t, &corr) else {
                 break;
             };
             t = dt * t;
