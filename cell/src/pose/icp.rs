@@ -116,7 +116,7 @@ pub struct Layer {
     /// the voxel grid span about two voxels and blend a face with the one beyond a crease. On a
     /// plate seen from above, whose in-plane pose hangs on the few wall points at its holes and
     /// outline, the blended normals left 1 mm and 0.2° of error from the true pose, and the
-    /// capture's 0.2 mm and 0.02° (demo capture, 2 mm voxels). Wide layers keep the blended
+    /// capture's 0.2 mm and 0.02-0.15° (demo capture, 2 mm voxels). Wide layers keep the blended
     /// ones: with the capture's normals in every layer, ICP from the plate's global hypotheses
     /// did not converge to it.
     ///
@@ -730,4 +730,76 @@ pub fn explained_target_points(
         *h = f;
     }
     (0..hit.len()).filter(|&i| hit[i]).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 10 cm square of points on z = 0 with normals +z, 2 mm apart.
+    fn square() -> (Vec<[f32; 3]>, Vec<[f32; 3]>) {
+        let mut p = Vec::new();
+        for i in 0..50 {
+            for j in 0..50 {
+                p.push([i as f32 * 0.002, j as f32 * 0.002, 0.0]);
+            }
+        }
+        let n = vec![[0.0, 0.0, 1.0]; p.len()];
+        (p, n)
+    }
+
+    #[test]
+    fn fine_layers_use_the_capture_normals_and_wide_ones_the_estimated() {
+        let (points, normals) = square();
+        let model = Model {
+            points: points.clone(),
+            normals,
+            spacing: 0.002,
+        };
+        // The scene is the square 1 mm higher; its estimated normals are tilted 40° (beyond
+        // the 20° normal filter), its capture normals are exact.
+        let lifted: Vec<[f32; 3]> = points.iter().map(|p| [p[0], p[1], 0.001]).collect();
+        let (s, c) = (40f32.to_radians().sin(), 40f32.to_radians().cos());
+        let target = Target {
+            tree: KdTree3::new(&lifted),
+            points: lifted,
+            normals: Some(vec![[0.0, s, c]; points.len()]),
+            capture_normals: Some(vec![[0.0, 0.0, 1.0]; points.len()]),
+        };
+        let fine = Layer::new(0.003, 10, Method::PointToPlane);
+        assert!(fine.is_fine());
+        let r = register(
+            &model,
+            &target,
+            &Isometry3::identity(),
+            &[fine],
+            &Convergence::default(),
+            None,
+        )
+        .unwrap();
+        assert!(
+            (r.t_scene_model.translation.vector.z - 0.001).abs() < 1e-6,
+            "{}",
+            r.t_scene_model.translation.vector
+        );
+        // The same layer told it is not fine pairs with the tilted normals, all filtered out.
+        let wide = Layer {
+            fine: Some(false),
+            ..fine
+        };
+        let e = register(
+            &model,
+            &target,
+            &Isometry3::identity(),
+            &[wide],
+            &Convergence::default(),
+            None,
+        );
+        assert!(
+            matches!(e, Err(IcpError::TooFewCorrespondences { found: 0, .. })),
+            "{e:?}"
+        );
+        // A 10 mm layer is wide by default.
+        assert!(!Layer::new(0.01, 10, Method::PointToPlane).is_fine());
+    }
 }

@@ -660,3 +660,50 @@ pub fn localize_all(
     }
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn scene_keeps_the_capture_normals_turned_toward_the_sensor() {
+        // A 6 cm square 0.5 m in front of the camera (at the origin, looking along +z); the
+        // capture's normals point away from the camera (+z) and one point has none.
+        let mut points = Vec::new();
+        for i in 0..30 {
+            for j in 0..30 {
+                points.push([i as f32 * 0.002 - 0.03, j as f32 * 0.002 - 0.03, 0.5]);
+            }
+        }
+        let mut normals = vec![[0.0, 0.0, 1.0]; points.len()];
+        normals[7] = [f32::NAN; 3];
+        let cloud = PointCloud {
+            normals: Some(normals),
+            ..PointCloud::unordered(points, "camera")
+        };
+        let cfg = SceneConfig {
+            voxel: 0.0,
+            outliers: None,
+            ..Default::default()
+        };
+        let scene = prepare_scene(&cloud, &cfg).unwrap();
+        let kept = scene.capture_normals.as_ref().unwrap();
+        assert_eq!(kept.len(), scene.cloud.len());
+        assert!(
+            kept.iter().all(|n| (n[2] + 1.0).abs() < 1e-5),
+            "{:?}",
+            &kept[..3]
+        );
+        assert_eq!(scene.target.capture_normals.as_ref(), Some(kept));
+        // Without them, only estimated normals.
+        let off = prepare_scene(
+            &cloud,
+            &SceneConfig {
+                capture_normals: false,
+                ..cfg
+            },
+        )
+        .unwrap();
+        assert!(off.capture_normals.is_none() && off.target.capture_normals.is_none());
+    }
+}
