@@ -505,6 +505,7 @@ fn conclude(
                 visible_points: 0,
                 free_space: 0.0,
                 occluded_points: 0,
+                unmeasured_points: 0,
             },
             layers: Vec::new(),
             hypotheses,

@@ -18,7 +18,8 @@ use serde::{Deserialize, Serialize};
 pub struct Thresholds {
     /// A visible model point is explained when a scene point lies within this distance.
     pub inlier_distance: f64,
-    /// Minimum fraction of the visible model points explained.
+    /// Minimum fraction of the visible model points explained (with the capture's depth map: of
+    /// those on lines of sight it measured).
     pub min_fitness: f64,
     /// Maximum RMS distance of the explained points.
     pub max_rmse: f64,
@@ -69,6 +70,9 @@ pub struct Score {
     /// Visible model points hidden behind the measured surface (reported; they still count as
     /// unexplained in the fitness).
     pub occluded_points: usize,
+    /// Visible model points whose line of sight the capture did not measure at all (outside the
+    /// field of view, a projector shadow, a dropout): they are left out of the fitness.
+    pub unmeasured_points: usize,
 }
 
 /// The decision.
@@ -109,8 +113,8 @@ pub fn score_with_depth(
 ) -> Score {
     let visible = model.visible(t_scene_model, view);
     let d2max = (th.inlier_distance * th.inlier_distance) as f32;
-    // (hits, sum of squared distances, occluded, in free space)
-    let (hits, sum, occluded, free) = visible
+    // (hits, sum of squared distances, occluded, in free space, unmeasured)
+    let (hits, sum, occluded, free, unmeasured) = visible
         .par_iter()
         .map(|&i| {
             let p = model.points[i];
@@ -124,24 +128,30 @@ pub fn score_with_depth(
                 _ => RayState::Consistent,
             };
             match (hit, state) {
-                (Some(d2), _) => (1usize, d2, 0usize, 0usize),
-                (None, RayState::Occluded) => (0, 0.0, 1, 0),
-                (None, RayState::InFreeSpace) => (0, 0.0, 0, 1),
-                _ => (0, 0.0, 0, 0),
+                (Some(d2), _) => (1usize, d2, 0usize, 0usize, 0usize),
+                (None, RayState::Occluded) => (0, 0.0, 1, 0, 0),
+                (None, RayState::InFreeSpace) => (0, 0.0, 0, 1, 0),
+                (None, RayState::Unknown) => (0, 0.0, 0, 0, 1),
+                _ => (0, 0.0, 0, 0, 0),
             }
         })
         .reduce(
-            || (0, 0.0, 0, 0),
-            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3),
+            || (0, 0.0, 0, 0, 0),
+            |a, b| (a.0 + b.0, a.1 + b.1, a.2 + b.2, a.3 + b.3, a.4 + b.4),
         );
     // Occluded points stay in the fitness denominator: "hidden behind the measured surface"
-    // is also what a pose sunk into the table or sliding off a real part looks like.
+    // is also what a pose sunk into the table or sliding off a real part looks like. Points on
+    // rays the capture never measured leave it: nothing there says the part is absent, and a
+    // part larger than the field of view (the 1 m door seen from 0.6 m) would otherwise fail
+    // on what the sensor cannot see. `coverage` (explained over the whole model) still bounds
+    // a pose that only grazes the measured region.
     let seen = visible.len() - occluded;
+    let judged = visible.len() - unmeasured;
     Score {
-        fitness: if visible.is_empty() {
+        fitness: if judged == 0 {
             0.0
         } else {
-            hits as f64 / visible.len() as f64
+            hits as f64 / judged as f64
         },
         rmse: if hits == 0 {
             0.0
@@ -156,6 +166,7 @@ pub fn score_with_depth(
             free as f64 / seen as f64
         },
         occluded_points: occluded,
+        unmeasured_points: unmeasured,
     }
 }
 
@@ -279,7 +290,48 @@ mod tests {
             visible_points: 100,
             free_space: 0.0,
             occluded_points: 0,
+            unmeasured_points: 0,
         }
+    }
+
+    /// A model whose right half lies outside what the capture measured, and a scene of its left
+    /// half: the unmeasured half leaves the fitness, the whole model stays in the coverage.
+    #[test]
+    fn points_the_capture_never_measured_leave_the_fitness() {
+        let grid = |x0: i32, x1: i32, z: f32| -> Vec<[f32; 3]> {
+            (x0..x1)
+                .flat_map(|i| (-20..20).map(move |j| [i as f32 * 0.002, j as f32 * 0.002, z]))
+                .collect()
+        };
+        let points = grid(-20, 20, 0.5);
+        let model = Model {
+            normals: vec![[0.0, 0.0, -1.0]; points.len()],
+            points,
+            spacing: 0.002,
+        };
+        let left = grid(-20, 0, 0.5);
+        let target =
+            Target::from_cloud(&cell_types::PointCloud::unordered(left.clone(), "camera")).unwrap();
+        let view = View::default();
+        let th = Thresholds::default();
+        let at = Isometry3::identity();
+        let without = score_with_depth(&model, &target, &at, &th, Some(&view), None);
+        assert!((without.fitness - 0.5).abs() < 0.03, "{without:?}");
+        // The capture measured the left half only.
+        let depth = DepthMap::new(&left, &view, 0.004 / 0.5);
+        let with = score_with_depth(&model, &target, &at, &th, Some(&view), Some(&depth));
+        assert!(with.fitness > 0.95, "{with:?}");
+        assert!((with.coverage - without.coverage).abs() < 1e-12);
+        assert!(with.unmeasured_points > 700, "{with:?}");
+        // Measured rays still judge: a capture that saw a surface 10 cm behind the whole model
+        // (on the same rays) puts the unexplained half in free space, in the fitness.
+        let behind: Vec<[f32; 3]> = model.points.iter().map(|p| p.map(|v| v * 1.2)).collect();
+        let depth = DepthMap::new(&behind, &view, 0.004 / 0.5);
+        let far = score_with_depth(&model, &target, &at, &th, Some(&view), Some(&depth));
+        assert!(
+            (far.fitness - 0.5).abs() < 0.03 && far.unmeasured_points == 0,
+            "{far:?}"
+        );
     }
 
     #[test]
