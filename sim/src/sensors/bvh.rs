@@ -232,15 +232,10 @@ impl MeshBvh {
     pub fn cast(&self, o: &V3, d: &V3, tmax: f32) -> Option<Hit> {
         let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
         let (t, k) = self.traverse(o, d, &inv_d, tmax, false)?;
-        let [_, e1, e2] = self.tris[k];
-        let mut n = e1.cross(&e2).normalize();
-        if n.dot(d) > 0.0 {
-            n = -n;
-        }
         Some(Hit {
             t,
             triangle: self.ids[k],
-            normal: n.into(),
+            normal: facing_normal(&self.tris[k], d).into(),
         })
     }
 
@@ -317,6 +312,31 @@ impl MeshBvh {
         }
         best
     }
+}
+
+/// Unit geometric normal of a triangle (`[v0, e1, e2]`) facing the origin of a ray along `d`.
+#[inline]
+pub(crate) fn facing_normal(t: &[V3; 3], d: &V3) -> V3 {
+    let [_, e1, e2] = t;
+    let n = e1.cross(e2).normalize();
+    if n.dot(d) > 0.0 {
+        -n
+    } else {
+        n
+    }
+}
+
+/// The ray a shadow test casts for the segment from `a` to `b` with both ends excluded by `eps`:
+/// origin, unit direction and `tmax`; `None` when the segment is too short to hold anything.
+#[inline]
+pub(crate) fn shadow_segment(a: &V3, b: &V3, eps: f32) -> Option<(V3, V3, f32)> {
+    let d = b - a;
+    let len = d.norm();
+    if len <= 2.0 * eps {
+        return None;
+    }
+    let d = d / len;
+    Some((a + d * eps, d, len - 2.0 * eps))
 }
 
 /// Möller–Trumbore; both faces.
@@ -527,14 +547,9 @@ impl Scene {
 
     /// Whether anything lies on the segment from `a` to `b` (ends excluded by `eps`).
     pub fn occluded(&self, a: &V3, b: &V3, eps: f32) -> bool {
-        let d = b - a;
-        let len = d.norm();
-        if len <= 2.0 * eps {
+        let Some((o, d, tmax)) = shadow_segment(a, b, eps) else {
             return false;
-        }
-        let d = d / len;
-        let o = a + d * eps;
-        let tmax = len - 2.0 * eps;
+        };
         let inv_d = V3::new(1.0 / d.x, 1.0 / d.y, 1.0 / d.z);
         let Some(root) = self.top.first() else {
             return false;

@@ -16,7 +16,7 @@
 //! are tested, so a result can differ from the hierarchy's only where its box tests and the
 //! triangle test disagree by a rounding (a ray through a shared edge or a box face).
 
-use super::bvh::{intersect, Scene, SceneHit};
+use super::bvh::{facing_normal, intersect, shadow_segment, Scene, SceneHit};
 use nalgebra::{Point3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
@@ -558,11 +558,7 @@ pub(crate) fn cast_frame(
             let (g, t, ld) = best?;
             let inst = tris.inst[g as usize] as usize;
             // As `MeshBvh::cast` and `Scene::cast` build it.
-            let [_, e1, e2] = tris.tri[g as usize];
-            let mut n = e1.cross(e2).normalize();
-            if n.dot(&ld) > 0.0 {
-                n = -n;
-            }
+            let n = facing_normal(tris.tri[g as usize], &ld);
             Some(SceneHit {
                 t,
                 instance: inst,
@@ -613,14 +609,9 @@ pub(crate) fn occluded_frame(
         for_tiles(&grid, &q, width, &mut occ, &tris, |i, cands, qi| {
             let a = from[i].expect("pixels with q have a point");
             // As `Scene::occluded` sets the segment up.
-            let d = emitter - a;
-            let len = d.norm();
-            if len <= 2.0 * eps {
+            let Some((o, d, tmax)) = shadow_segment(&a, emitter, eps) else {
                 return false;
-            }
-            let d = d / len;
-            let o = a + d * eps;
-            let tmax = len - 2.0 * eps;
+            };
             // The segment's points lie no farther (in the emitter's z) than `a`.
             let ae = rot_cs * (a - emitter);
             let za = ae.z;
