@@ -71,9 +71,6 @@ pub struct PreparedScene {
     /// The measured depth along each ray, from the whole (uncropped) capture: the free-space
     /// evidence for verification.
     pub depth: DepthMap,
-    /// The capture's normals, one per point of `cloud` (whose own normals are estimated), if
-    /// the capture had normals and the configuration keeps them.
-    pub capture_normals: Option<Vec<[f32; 3]>>,
 }
 
 /// The depth map of a raw capture, bins about 2.5 voxels wide at the mean range. Clouds over
@@ -144,7 +141,6 @@ pub fn prepare_scene(
         target,
         view: cfg.view.clone(),
         depth: depth_map(cloud, &cfg.view, cfg.voxel),
-        capture_normals,
     })
 }
 
@@ -603,7 +599,8 @@ pub fn localize_all(
     max_instances: usize,
 ) -> Result<Vec<Detection>, LocalizeError> {
     let mut cloud = scene.cloud.clone();
-    let mut capture_normals = scene.capture_normals.clone();
+    // One per point of `cloud`: the target holds every point of the prepared cloud.
+    let mut capture_normals = scene.target.capture_normals.clone();
     let mut out: Vec<Detection> = Vec::new();
     let mut in_play = vec![max_instances > 0; parts.len()];
     loop {
@@ -615,7 +612,6 @@ pub fn localize_all(
             cloud: cloud.clone(),
             view: scene.view.clone(),
             depth: scene.depth.clone(),
-            capture_normals: capture_normals.clone(),
         };
         let mut best: Option<(usize, Localization)> = None;
         for (pi, part) in parts.iter().enumerate() {
@@ -688,14 +684,13 @@ mod tests {
             ..Default::default()
         };
         let scene = prepare_scene(&cloud, &cfg).unwrap();
-        let kept = scene.capture_normals.as_ref().unwrap();
+        let kept = scene.target.capture_normals.as_ref().unwrap();
         assert_eq!(kept.len(), scene.cloud.len());
         assert!(
             kept.iter().all(|n| (n[2] + 1.0).abs() < 1e-5),
             "{:?}",
             &kept[..3]
         );
-        assert_eq!(scene.target.capture_normals.as_ref(), Some(kept));
         // Without them, only estimated normals.
         let off = prepare_scene(
             &cloud,
@@ -705,6 +700,6 @@ mod tests {
             },
         )
         .unwrap();
-        assert!(off.capture_normals.is_none() && off.target.capture_normals.is_none());
+        assert!(off.target.capture_normals.is_none());
     }
 }
