@@ -79,6 +79,26 @@ fn config(cell: &Path) -> ServeConfig {
     c
 }
 
+/// Runs `program` as a job to its end: the job's id, its record and the fastest joint speed
+/// (rad/s) the emulator showed meanwhile.
+async fn run_job_watching_speed(
+    s: &Service,
+    emu: &sim::controller::EmulatorHandle,
+    program: &str,
+) -> (String, Value, f64) {
+    let id = start_job(s, TOKEN, program).await;
+    let mut max_speed = 0.0f64;
+    let j = wait_job_end(s, &id, Duration::from_secs(120), || {
+        max_speed = emu
+            .state()
+            .actual_qd
+            .iter()
+            .fold(max_speed, |m, v| m.max(v.abs()));
+    })
+    .await;
+    (id, j, max_speed)
+}
+
 fn stage_names(j: &Value) -> Vec<String> {
     j["stages"]
         .as_array()
@@ -140,16 +160,7 @@ async fn a_sensor_that_never_delivers_fails_the_job_in_capture_and_nothing_moves
     let q0_truth = emu.state().actual_q;
 
     let t0 = Instant::now();
-    let id = start_job(&s, TOKEN, "box_spray").await;
-    let mut max_speed = 0.0f64;
-    let j = wait_job_end(&s, &id, Duration::from_secs(120), || {
-        max_speed = emu
-            .state()
-            .actual_qd
-            .iter()
-            .fold(max_speed, |m, v| m.max(v.abs()));
-    })
-    .await;
+    let (id, j, max_speed) = run_job_watching_speed(&s, emu, "box_spray").await;
     let took = t0.elapsed();
     eprintln!("capture-timeout job ended after {took:?} (loaded machine)");
     assert_eq!(j["state"], "failed", "{j:#}");
@@ -204,16 +215,7 @@ async fn a_sensor_that_never_delivers_fails_the_job_in_capture_and_nothing_moves
         assert!(t1.elapsed() < Duration::from_secs(10), "{:#}", s.status());
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
-    let id = start_job(&s, TOKEN, "short").await;
-    let mut max_speed = 0.0f64;
-    let j = wait_job_end(&s, &id, Duration::from_secs(120), || {
-        max_speed = emu
-            .state()
-            .actual_qd
-            .iter()
-            .fold(max_speed, |m, v| m.max(v.abs()));
-    })
-    .await;
+    let (_, j, max_speed) = run_job_watching_speed(&s, emu, "short").await;
     assert_eq!(j["state"], "succeeded", "{j:#}");
     assert!(stage_names(&j).contains(&"execute".to_string()), "{j:#}");
     assert!(max_speed > 0.1, "the short program did not move the robot");
