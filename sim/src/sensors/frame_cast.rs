@@ -17,7 +17,7 @@
 //! triangle test disagree by a rounding (a ray through a shared edge or a box face).
 
 use super::bvh::{facing_normal, intersect, shadow_segment, Scene, SceneHit};
-use nalgebra::{Point3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 type V3 = Vector3<f32>;
@@ -411,27 +411,51 @@ struct Cand {
     cone: Cone,
 }
 
-/// Runs `f(i, candidates)` for every pixel `i` with a projective coordinate (`q[i]` not NaN),
-/// writing `out[i]`; the candidates are all the triangles whose boxes contain `q[i]`, and more,
-/// in [`Grid::gather`]'s order.
-fn for_tiles<T: Send>(
-    grid: &Grid,
+/// Rows of pixels in each band of the frame that [`cast_frame`] and [`occluded_frame`] hand
+/// their results out by: band `k` holds pixels `k · BAND_ROWS · width ..` of the row-major
+/// image.
+pub(crate) const BAND_ROWS: usize = TILE;
 
-    q: &[[f32; 2]],
-    width: usize,
-    out: &mut [T],
+/// What one pixel's loop gets: the pixel's projective coordinate and the candidates, all the
+/// triangles whose boxes contain it (and more) in [`Grid::gather`]'s order; `None` for a pixel
+/// without a coordinate (`q` NaN), which must be handled one at a time.
+type OnGrid<'c> = Option<(&'c [Cand], [f32; 2])>;
+
+/// Runs `f(band, j, i, on_grid)` for every pixel `i` of the `[width, height]` image, `j` being
+/// its index within its band (`bands` yields one output per band of [`BAND_ROWS`] rows, in
+/// order); `q_of(i)` is pixel `i`'s projective coordinate, if it has one.
+///
+/// The coordinates are computed band by band into a buffer each thread keeps, not for the whole
+/// frame first: a frame's worth is 10 MB written, read and freed.
+fn for_tiles<B: Send>(
+    grid: &Grid,
+    q_of: impl Fn(usize) -> Option<[f32; 2]> + Sync,
+    [width, height]: [usize; 2],
+    bands: impl IndexedParallelIterator<Item = B>,
     tris: &Tris,
-    f: impl Fn(usize, &[Cand], [f32; 2]) -> T + Sync,
+    f: impl Fn(&mut B, usize, usize, OnGrid) + Sync,
 ) {
     if width == 0 {
         return;
     }
     let tiles_x = width.div_ceil(TILE);
-    out.par_chunks_mut(TILE * width).enumerate().for_each_init(
-        || (vec![0u32; tris.tri.len()], Vec::new(), Vec::new()),
-        |(stamp, ids, cands), (ty, rows)| {
+    bands.enumerate().for_each_init(
+        || {
+            (
+                vec![0u32; tris.tri.len()],
+                Vec::new(),
+                Vec::new(),
+                Vec::new(),
+            )
+        },
+        |(stamp, ids, cands, q), (ty, mut band)| {
             let y0 = ty * TILE;
-            let nrows = rows.len() / width;
+            let nrows = TILE.min(height.saturating_sub(y0));
+            q.clear();
+            q.extend((y0 * width..(y0 + nrows) * width).map(|i| q_of(i).unwrap_or([f32::NAN; 2])));
+            // `q` is indexed from the band's first pixel.
+            let y0 = 0;
+            let first = ty * TILE * width;
             for tx in 0..tiles_x {
                 let xs = tx * TILE..((tx + 1) * TILE).min(width);
                 let mut tb = EMPTY;
@@ -443,26 +467,24 @@ fn for_tiles<T: Send>(
                         }
                     }
                 }
-                if tb[0] > tb[2] {
-                    continue;
-                }
-                let tag = (ty * tiles_x + tx + 1) as u32;
-                grid.gather(&tb, stamp, tag, ids);
                 cands.clear();
-                cands.extend(ids.iter().map(|&g| Cand {
-                    b: grid.boxes[g as usize],
-                    zlo: grid.zlo[g as usize],
-                    g,
-                    inst: tris.inst[g as usize],
-                    cone: grid.cones[g as usize],
-                }));
+                if tb[0] <= tb[2] {
+                    let tag = (ty * tiles_x + tx + 1) as u32;
+                    grid.gather(&tb, stamp, tag, ids);
+                    cands.extend(ids.iter().map(|&g| Cand {
+                        b: grid.boxes[g as usize],
+                        zlo: grid.zlo[g as usize],
+                        g,
+                        inst: tris.inst[g as usize],
+                        cone: grid.cones[g as usize],
+                    }));
+                }
                 for y in 0..nrows {
                     for x in xs.clone() {
-                        let i = (y0 + y) * width + x;
-                        let qi = q[i];
-                        if !qi[0].is_nan() {
-                            rows[y * width + x] = f(i, cands, qi);
-                        }
+                        let j = y * width + x;
+                        let qi = q[j];
+                        let on_grid = (!qi[0].is_nan()).then_some((&cands[..], qi));
+                        f(&mut band, j, first + j, on_grid);
                     }
                 }
             }
@@ -470,109 +492,110 @@ fn for_tiles<T: Send>(
     );
 }
 
-fn range_of(q: &[[f32; 2]]) -> QBox {
-    q.par_iter()
-        .filter(|q| !q[0].is_nan())
+/// The box of the projective coordinates `q_of(i)` of pixels `0..n` that have one, and the
+/// largest of the `z` that comes with each.
+fn range_of(n: usize, q_of: impl Fn(usize) -> Option<([f32; 2], f32)> + Sync) -> (QBox, f32) {
+    (0..n)
+        .into_par_iter()
+        .filter_map(&q_of)
         .fold(
-            || EMPTY,
-            |mut b, q| {
-                grow(&mut b, *q);
-                b
+            || (EMPTY, 0f32),
+            |(mut b, z), (q, zq)| {
+                grow(&mut b, q);
+                (b, z.max(zq))
             },
         )
         .reduce(
-            || EMPTY,
-            |mut a, b| {
+            || (EMPTY, 0f32),
+            |(mut a, za), (b, zb)| {
                 grow(&mut a, [b[0], b[1]]);
                 grow(&mut a, [b[2], b[3]]);
-                a
+                (a, za.max(zb))
             },
         )
 }
 
-/// [`Scene::cast`] of the ray from `origin` along `rot_sc · rays[i]` for every pixel `i`
-/// (`rays`: unit, camera frame, row-major with `width` per row; `origin` scene frame).
-pub(crate) fn cast_frame(
+/// [`Scene::cast`] of the ray from the camera centre along every pixel's ray `i` (`rays`:
+/// unit, camera frame, row-major with `width` per row), handed to `put(band, j, i, hit)` with
+/// `bands` as in [`for_tiles`].
+///
+/// The hits go straight to the caller instead of into a frame of [`SceneHit`]s: at 48 bytes a
+/// pixel that buffer's writing, reading and freeing cost more than a tenth of a frame.
+pub(crate) fn cast_frame<B: Send>(
     scene: &Scene,
-    origin: &V3,
-    rot_sc: &UnitQuaternion<f32>,
+    t_scene_camera: &Isometry3<f32>,
     rays: &[V3],
     width: usize,
     tmax: f32,
-) -> Vec<Option<SceneHit>> {
-    let nan = [f32::NAN; 2];
-    let q: Vec<[f32; 2]> = rays
-        .par_iter()
-        .map(|dc| project_ray(dc).unwrap_or(nan))
-        .collect();
+    bands: impl IndexedParallelIterator<Item = B>,
+    put: impl Fn(&mut B, usize, usize, Option<SceneHit>) + Sync,
+) {
+    let (origin, rot_sc) = (&t_scene_camera.translation.vector, &t_scene_camera.rotation);
+    let q_of = |i: usize| project_ray(&rays[i]);
     let tris = Tris::new(scene);
-    let range = range_of(&q);
-    // Filled in parallel: a frame's hits are tens of MB, and `None` is not all-zero bytes.
-    let mut hits: Vec<Option<SceneHit>> = Vec::with_capacity(rays.len());
-    hits.par_extend(rayon::iter::repeat_n(None, rays.len()));
-    if range[0] <= range[2] {
-        // Every point at distance t < tmax has z < tmax.
-        let grid = Grid::build(
-            scene,
-            &tris,
-            origin,
-            &rot_sc.inverse(),
-            &range,
-            tmax as f64 * 1.01,
-        );
-        let lo: Vec<V3> = (0..scene.instances.len())
-            .map(|i| (scene.to_local(i) * Point3::from(*origin)).coords)
-            .collect();
-        for_tiles(&grid, &q, width, &mut hits, &tris, |i, cands, qi| {
-            let d = rot_sc * rays[i];
-            let mut best: Option<(u32, f32, V3)> = None;
-            let mut tbest = tmax;
-            let mut cur = u32::MAX;
-            let mut ld = V3::zeros();
-            for c in cands {
-                if c.zlo > tbest {
-                    // This and every later candidate lie beyond the nearest hit.
-                    break;
-                }
-                if !contains(&c.b, qi) || !c.cone.admits(&rays[i]) {
-                    continue;
-                }
-                let (g, inst) = (c.g, c.inst);
-                if inst != cur {
-                    cur = inst;
-                    ld = scene.to_local(inst as usize).rotation * d;
-                }
-                if let Some(t) = intersect(tris.tri[g as usize], &lo[inst as usize], &ld) {
-                    // The nearest hit below tmax; an equal t goes to the lower number, so to
-                    // the lower instance (as `Scene::cast`) and within it the lower slot.
-                    let wins = match best {
-                        None => t < tmax,
-                        Some((gb, tb, _)) => t < tb || (t == tb && g < gb),
-                    };
-                    if wins {
-                        tbest = t;
-                        best = Some((g, t, ld));
-                    }
+    let (range, _) = range_of(rays.len(), |i| q_of(i).map(|q| (q, 0.0)));
+    // Every point at distance t < tmax has z < tmax.
+    let grid = Grid::build(
+        scene,
+        &tris,
+        origin,
+        &rot_sc.inverse(),
+        &range,
+        tmax as f64 * 1.01,
+    );
+    let lo: Vec<V3> = (0..scene.instances.len())
+        .map(|i| (scene.to_local(i) * Point3::from(*origin)).coords)
+        .collect();
+    let size = [width, rays.len() / width.max(1)];
+    for_tiles(&grid, q_of, size, bands, &tris, |band, j, i, on_grid| {
+        let d = rot_sc * rays[i];
+        let Some((cands, qi)) = on_grid else {
+            // Too far off the view axis for the grid.
+            return put(band, j, i, scene.cast(origin, &d, tmax));
+        };
+        let mut best: Option<(u32, f32, V3)> = None;
+        let mut tbest = tmax;
+        let mut cur = u32::MAX;
+        let mut ld = V3::zeros();
+        for c in cands {
+            if c.zlo > tbest {
+                // This and every later candidate lie beyond the nearest hit.
+                break;
+            }
+            if !contains(&c.b, qi) || !c.cone.admits(&rays[i]) {
+                continue;
+            }
+            let (g, inst) = (c.g, c.inst);
+            if inst != cur {
+                cur = inst;
+                ld = scene.to_local(inst as usize).rotation * d;
+            }
+            if let Some(t) = intersect(tris.tri[g as usize], &lo[inst as usize], &ld) {
+                // The nearest hit below tmax; an equal t goes to the lower number, so to
+                // the lower instance (as `Scene::cast`) and within it the lower slot.
+                let wins = match best {
+                    None => t < tmax,
+                    Some((gb, tb, _)) => t < tb || (t == tb && g < gb),
+                };
+                if wins {
+                    tbest = t;
+                    best = Some((g, t, ld));
                 }
             }
-            let (g, t, ld) = best?;
+        }
+        let hit = best.map(|(g, t, ld)| {
             let inst = tris.inst[g as usize] as usize;
             // As `MeshBvh::cast` and `Scene::cast` build it.
             let n = facing_normal(tris.tri[g as usize], &ld);
-            Some(SceneHit {
+            SceneHit {
                 t,
                 instance: inst,
                 normal: scene.to_scene(inst).rotation * n,
                 local: Point3::from(lo[inst] + ld * t),
-            })
+            }
         });
-    }
-    // Rays too far off the view axis for the grid.
-    hits.par_iter_mut()
-        .zip(q.par_iter().zip(rays))
-        .filter(|(_, (q, _))| q[0].is_nan())
-        .for_each(|(h, (_, dc))| *h = scene.cast(origin, &(rot_sc * dc), tmax));
-    hits
+        put(band, j, i, hit)
+    });
 }
 
 /// [`Scene::occluded`]`(from[i], emitter, eps)` for every pixel `i` with a point (`None`:
@@ -587,62 +610,63 @@ pub(crate) fn occluded_frame(
     eps: f32,
 ) -> Vec<bool> {
     let rot_cs = rot_sc.inverse();
-    let nan = [f32::NAN; 2];
     // Every point of the segment from a point to the emitter has the point's q.
-    let q: Vec<[f32; 2]> = from
-        .par_iter()
-        .map(|p| {
-            p.and_then(|p| project_ray(&(rot_cs * (p - emitter))))
-                .unwrap_or(nan)
-        })
-        .collect();
-    let zmax = from
-        .par_iter()
-        .flatten()
-        .map(|p| (rot_cs * (p - emitter)).z)
-        .reduce(|| 0.0, f32::max) as f64;
+    let view = |i: usize| {
+        let e = rot_cs * (from[i]? - emitter);
+        Some((project_ray(&e)?, e.z))
+    };
     let tris = Tris::new(scene);
-    let range = range_of(&q);
+    // Only the points that take the grid need their segments' triangles binned.
+    let (range, zmax) = range_of(from.len(), view);
+    let grid = Grid::build(
+        scene,
+        &tris,
+        emitter,
+        &rot_cs,
+        &range,
+        zmax as f64 * 1.01 + 1e-3,
+    );
     let mut occ = vec![false; from.len()];
-    if range[0] <= range[2] {
-        let grid = Grid::build(scene, &tris, emitter, &rot_cs, &range, zmax * 1.01 + 1e-3);
-        for_tiles(&grid, &q, width, &mut occ, &tris, |i, cands, qi| {
-            let a = from[i].expect("pixels with q have a point");
-            // As `Scene::occluded` sets the segment up.
-            let Some((o, d, tmax)) = shadow_segment(&a, emitter, eps) else {
-                return false;
-            };
-            // The segment's points lie no farther (in the emitter's z) than `a`.
-            let ae = rot_cs * (a - emitter);
-            let za = ae.z;
-            let ue = ae.normalize();
-            let mut cur = u32::MAX;
-            let (mut lo, mut ld) = (V3::zeros(), V3::zeros());
-            for c in cands {
-                if c.zlo > za {
-                    break;
-                }
-                if !contains(&c.b, qi) || !c.cone.admits(&ue) {
-                    continue;
-                }
-                let (g, inst) = (c.g, c.inst);
-                if inst != cur {
-                    cur = inst;
-                    let pl = scene.to_local(inst as usize);
-                    lo = (pl * Point3::from(o)).coords;
-                    ld = pl.rotation * d;
-                }
-                if intersect(tris.tri[g as usize], &lo, &ld).is_some_and(|t| t < tmax) {
-                    return true;
-                }
+    let bands = occ.par_chunks_mut((BAND_ROWS * width).max(1));
+    let size = [width, from.len() / width.max(1)];
+    let q_of = |i: usize| view(i).map(|v| v.0);
+    for_tiles(&grid, q_of, size, bands, &tris, |band, j, i, on_grid| {
+        let Some(a) = from[i] else { return };
+        let Some((cands, qi)) = on_grid else {
+            // Too far off the emitter's view axis for the grid.
+            band[j] = scene.occluded(&a, emitter, eps);
+            return;
+        };
+        // As `Scene::occluded` sets the segment up.
+        let Some((o, d, tmax)) = shadow_segment(&a, emitter, eps) else {
+            return;
+        };
+        // The segment's points lie no farther (in the emitter's z) than `a`.
+        let ae = rot_cs * (a - emitter);
+        let za = ae.z;
+        let ue = ae.normalize();
+        let mut cur = u32::MAX;
+        let (mut lo, mut ld) = (V3::zeros(), V3::zeros());
+        for c in cands {
+            if c.zlo > za {
+                break;
             }
-            false
-        });
-    }
-    occ.par_iter_mut()
-        .zip(q.par_iter().zip(from))
-        .filter(|(_, (q, p))| q[0].is_nan() && p.is_some())
-        .for_each(|(o, (_, p))| *o = scene.occluded(&p.unwrap(), emitter, eps));
+            if !contains(&c.b, qi) || !c.cone.admits(&ue) {
+                continue;
+            }
+            let (g, inst) = (c.g, c.inst);
+            if inst != cur {
+                cur = inst;
+                let pl = scene.to_local(inst as usize);
+                lo = (pl * Point3::from(o)).coords;
+                ld = pl.rotation * d;
+            }
+            if intersect(tris.tri[g as usize], &lo, &ld).is_some_and(|t| t < tmax) {
+                band[j] = true;
+                return;
+            }
+        }
+    });
     occ
 }
 
@@ -652,9 +676,26 @@ mod tests {
     use crate::sensors::bvh::{Instance, Material, MeshBvh};
     use crate::sensors::pixel_rays;
     use cell_types::Intrinsics;
-    use nalgebra::Isometry3;
     use programs::mesh::TriMesh;
     use std::sync::Arc;
+
+    /// [`cast_frame`]'s hits, gathered into one frame.
+    fn cast_frame_vec(
+        scene: &Scene,
+        origin: &V3,
+        rot_sc: &UnitQuaternion<f32>,
+        rays: &[V3],
+        width: usize,
+        tmax: f32,
+    ) -> Vec<Option<SceneHit>> {
+        let mut hits = vec![None; rays.len()];
+        let bands = hits.par_chunks_mut(BAND_ROWS * width);
+        let t_sc = Isometry3::from_parts((*origin).into(), *rot_sc);
+        cast_frame(scene, &t_sc, rays, width, tmax, bands, |band, j, _, hit| {
+            band[j] = hit
+        });
+        hits
+    }
 
     /// Per pixel, [`cast_frame`] against [`Scene::cast`] and [`occluded_frame`] against
     /// [`Scene::occluded`] (from every hit point, to an emitter at camera-frame
@@ -672,7 +713,7 @@ mod tests {
     ) -> [usize; 6] {
         let origin = t_sc.translation.vector;
         let rot = t_sc.rotation;
-        let got = cast_frame(scene, &origin, &rot, rays, width, tmax);
+        let got = cast_frame_vec(scene, &origin, &rot, rays, width, tmax);
         let want: Vec<_> = rays
             .par_iter()
             .map(|dc| scene.cast(&origin, &(rot * dc), tmax))
@@ -820,7 +861,7 @@ mod tests {
         assert!(occluded > 50, "{occluded}");
         assert_eq!((hit_diff, shadow_diff), (0, 0));
         // Both sides of the quad near the camera and the cube are seen.
-        let got = cast_frame(
+        let got = cast_frame_vec(
             &scene,
             &t_sc.cast::<f32>().translation.vector,
             &t_sc.cast::<f32>().rotation,

@@ -260,10 +260,6 @@ pub fn render_with_rays(
         seed,
     };
     let n = w * h;
-    // Pass 1: what every pixel's ray hits, the whole frame at once.
-    let hits = frame_cast::cast_frame(scene, &cam.origin, &cam.rot_sc, rays, w, cam.tmax);
-    // Pass 2: shading and the cheap validity tests. Every buffer is written in place, row by
-    // row, by the thread that shades the row: the zeroed pages are first touched in parallel.
     let mut points = vec![[0f32; 3]; n];
     let mut normals = vec![[0f32; 3]; n];
     let mut depth = vec![0f32; n];
@@ -271,63 +267,64 @@ pub fn render_with_rays(
     let mut intensity = vec![0u8; n];
     let mut labels = vec![0u16; n];
     // The scene point of every pixel that still needs its shadow ray.
+    // `None` is not all-zero bytes: filled in parallel, as the threads that write it will.
     let mut shadow_from: Vec<Option<V3>> = Vec::with_capacity(n);
     shadow_from.par_extend(rayon::iter::repeat_n(None, n));
-    if w > 0 {
+    // Pass 1: what every pixel's ray hits, the whole frame at once, shaded as it is found;
+    // the sensor model's cheap validity tests and its depth noise too. Every buffer is written
+    // in place, band by band, by the thread that casts the band.
+    let band = (frame_cast::BAND_ROWS * w).max(1);
+    let bands = (
+        points.par_chunks_mut(band),
+        normals.par_chunks_mut(band),
+        depth.par_chunks_mut(band),
+        true_depth.par_chunks_mut(band),
+        intensity.par_chunks_mut(band),
+        labels.par_chunks_mut(band),
+        shadow_from.par_chunks_mut(band),
+    )
+        .into_par_iter();
+    frame_cast::cast_frame(
+        scene,
+        &t_sc,
+        rays,
+        w,
+        cam.tmax,
+        bands,
+        |(p, nr, z, zt, it, lb, sf), j, i, hit| {
+            let (mut px, shadow) = cam.pixel(&rays[i], hit.as_ref());
+            match (cam.model, shadow) {
+                (Model::Ideal, _) => {}
+                (_, Some(_)) => cam.measure(i, &rays[i], &mut px.p),
+                // Failed a validity test: no measurement.
+                (_, None) => (px.p, px.n) = ([f32::NAN; 3], [f32::NAN; 3]),
+            }
+            p[j] = px.p;
+            nr[j] = px.n;
+            z[j] = px.p[2];
+            zt[j] = px.z_true;
+            it[j] = px.intensity;
+            lb[j] = px.label;
+            sf[j] = shadow;
+        },
+    );
+    // Pass 2: shadow rays to the emitter, the whole frame at once; a shadowed pixel has no
+    // measurement.
+    if baseline != 0.0 {
+        let occluded =
+            frame_cast::occluded_frame(scene, &cam.emitter, &cam.rot_sc, &shadow_from, w, 1e-4);
         (
-            points.par_chunks_mut(w),
-            normals.par_chunks_mut(w),
-            true_depth.par_chunks_mut(w),
-            intensity.par_chunks_mut(w),
-            labels.par_chunks_mut(w),
-            shadow_from.par_chunks_mut(w),
+            points.par_iter_mut(),
+            normals.par_iter_mut(),
+            depth.par_iter_mut(),
+            occluded.par_iter(),
         )
             .into_par_iter()
-            .enumerate()
-            .for_each(|(y, (p, nr, zt, it, lb, sf))| {
-                for x in 0..p.len() {
-                    let i = y * w + x;
-                    let (px, shadow) = cam.pixel(&rays[i], hits[i].as_ref());
-                    p[x] = px.p;
-                    nr[x] = px.n;
-                    zt[x] = px.z_true;
-                    it[x] = px.intensity;
-                    lb[x] = px.label;
-                    sf[x] = shadow;
-                }
-            });
-    }
-    drop(hits);
-    // Pass 3: shadow rays to the emitter, the whole frame at once.
-    let occluded = if baseline != 0.0 {
-        frame_cast::occluded_frame(scene, &cam.emitter, &cam.rot_sc, &shadow_from, w, 1e-4)
-    } else {
-        vec![false; n]
-    };
-    // Pass 4: the measurement: noise on the valid pixels, NaN on the others.
-    if w > 0 {
-        (
-            points.par_chunks_mut(w),
-            normals.par_chunks_mut(w),
-            depth.par_chunks_mut(w),
-        )
-            .into_par_iter()
-            .enumerate()
-            .for_each(|(y, (p, nr, z))| {
-                for x in 0..p.len() {
-                    let i = y * w + x;
-                    let valid = match cam.model {
-                        Model::Ideal => !p[x][0].is_nan(),
-                        _ => shadow_from[i].is_some() && !occluded[i],
-                    };
-                    if valid {
-                        cam.measure(i, &rays[i], &mut p[x]);
-                    } else {
-                        p[x] = [f32::NAN; 3];
-                        nr[x] = [f32::NAN; 3];
-                    }
-                    z[x] = p[x][2];
-                }
+            .filter(|(_, _, _, &o)| o)
+            .for_each(|(p, nr, z, _)| {
+                *p = [f32::NAN; 3];
+                *nr = [f32::NAN; 3];
+                *z = f32::NAN;
             });
     }
     if let Model::Realsense(r) = model {
