@@ -1,6 +1,6 @@
 """cell vs Open3D in one run: the Rust pose bench, then Open3D on exactly the inputs it wrote.
 
-Usage: python3 bench/pose_vs_open3d.py [--skip-rust] [--cargo-args "..."]
+Usage: python3 bench/pose_vs_open3d.py [--skip-rust] [--cargo-args "..."] [--data DIR]
 
 1. Runs `cargo bench -p cell --bench pose` (unless --skip-rust), which times
    - the 1.3-megapixel localization (crop, voxel, normals, ICP layers, verification) and
@@ -26,7 +26,7 @@ import numpy as np
 import open3d as o3d
 
 HERE = os.path.dirname(os.path.abspath(__file__))
-DATA = os.path.join(HERE, "data")
+DATA = os.path.join(HERE, "data")  # --data overrides it
 
 
 def pose_matrix(p):
@@ -127,10 +127,13 @@ def open3d_pipeline():
 
 
 def main():
+    global DATA
     ap = argparse.ArgumentParser()
     ap.add_argument("--skip-rust", action="store_true")
     ap.add_argument("--cargo-args", default="")
+    ap.add_argument("--data", default=DATA, help="where the Rust bench wrote its inputs")
     a = ap.parse_args()
+    DATA = a.data
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     rust = {} if a.skip_rust else run_rust(a.cargo_args.split())
     print(f"open3d {o3d.__version__}, cpu count {os.cpu_count()}")

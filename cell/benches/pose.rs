@@ -3,7 +3,7 @@
 //! 1. Localization of a 1.3-megapixel (1280 × 1024) ordered cloud: crop, voxel downsample,
 //!    normals, ICP layers, verification, from a 20 mm / 5° initial error.
 //! 2. Point-to-plane refinement alone on fixed clouds, written to `bench/data/` with the initial
-//!    poses, so that `bench/open3d_icp.py` runs Open3D on exactly the same input.
+//!    poses, so that `bench/pose_vs_open3d.py` runs Open3D on exactly the same input.
 
 use cell::pose::filter::CropBox;
 use cell::pose::icp::{register, Convergence, Layer, Method};
