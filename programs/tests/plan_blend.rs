@@ -4,77 +4,17 @@
 // Joint values such as 1.5708 are the literal values of UR programs, not approximations of π/2.
 #![allow(clippy::approx_constant)]
 
-use cell_types::Pose;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use programs::plan::{plan, ArmKinematics, EventKind, Plan, PlanOptions};
-use programs::program::{Frame, Move, MoveKind, Program, Step, Target};
-use programs::robot::{Robot, UrdfOptions};
-use programs::transform::to_base;
+mod common;
+
+use common::{arm, at, corner, mv, planned, tcp, HOME};
+use nalgebra::Vector3;
+use programs::plan::{ArmKinematics, EventKind, Plan};
+use programs::program::{MoveKind, Step, Target};
 use rand::{Rng, SeedableRng};
-use std::path::Path;
 
-const HOME: [f64; 6] = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
-
-fn arm() -> ArmKinematics {
-    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/robots/ur5e/ur5e.urdf");
-    let robot = Robot::from_urdf_file(&urdf, &UrdfOptions::default()).unwrap();
-    ArmKinematics::new(&robot, "base_link", "tool0", Some("ur5e")).unwrap()
-}
-
-fn tcp() -> Isometry3<f64> {
-    Isometry3::translation(0.0, 0.0, 0.2)
-}
-
-fn mv(kind: MoveKind, target: Target, blend: f64) -> Step {
-    Step::Move(Move {
-        kind,
-        target,
-        speed: Some(0.1),
-        acceleration: None,
-        blend,
-        time: None,
-    })
-}
-
-/// The TCP at HOME moved by `d` (base frame), same orientation.
-fn at(arm: &ArmKinematics, d: Vector3<f64>) -> Target {
-    let start = arm.fk(&HOME) * tcp();
-    Target::Pose(Pose::from_isometry(
-        Isometry3::from_parts(Translation3::from(d), UnitQuaternion::identity()) * start,
-    ))
-}
-
-fn run(arm: &ArmKinematics, steps: Vec<Step>) -> Plan {
-    let prog = Program {
-        name: "t".into(),
-        frame: Frame::Base,
-        tool: None,
-        tcp: None,
-        start_joints: None,
-        steps,
-    };
-    let p = plan(
-        arm,
-        &to_base(&prog, None, &tcp()).unwrap(),
-        &tcp(),
-        None,
-        &PlanOptions::default(),
-    )
-    .unwrap();
-    assert!(p.violations.is_empty(), "{:?}", p.violations);
-    p
-}
-
-/// movej HOME, movel +10 cm x with blend `r`, movel +10 cm y.
-fn corner(arm: &ArmKinematics, r: f64) -> Plan {
-    run(
-        arm,
-        vec![
-            mv(MoveKind::J, Target::Joints(HOME.to_vec()), 0.0),
-            mv(MoveKind::L, at(arm, Vector3::new(0.1, 0.0, 0.0)), r),
-            mv(MoveKind::L, at(arm, Vector3::new(0.1, 0.1, 0.0)), 0.0),
-        ],
-    )
+/// [`corner`], planned.
+fn corner_plan(arm: &ArmKinematics, r: f64) -> Plan {
+    planned(arm, corner(arm, r))
 }
 
 fn dist(p: &Plan, k: usize, c: &Vector3<f64>) -> f64 {
@@ -85,7 +25,7 @@ fn dist(p: &Plan, k: usize, c: &Vector3<f64>) -> f64 {
 fn a_20mm_blend_deviates_from_the_corner_by_the_arc_and_stays_within_r() {
     let arm = arm();
     let r = 0.02;
-    let p = corner(&arm, r);
+    let p = corner_plan(&arm, r);
     let c = (arm.fk(&HOME) * tcp()).translation.vector + Vector3::new(0.1, 0.0, 0.0);
     assert_eq!(p.blends.len(), 1);
     let b = &p.blends[0];
@@ -136,7 +76,7 @@ fn a_20mm_blend_deviates_from_the_corner_by_the_arc_and_stays_within_r() {
 #[test]
 fn without_a_blend_the_path_goes_through_the_corner_and_stops_there() {
     let arm = arm();
-    let p = corner(&arm, 0.0);
+    let p = corner_plan(&arm, 0.0);
     let c = (arm.fk(&HOME) * tcp()).translation.vector + Vector3::new(0.1, 0.0, 0.0);
     assert!(p.blends.is_empty());
     let k = p.segments[1].last;
@@ -154,7 +94,7 @@ fn random_corners_keep_every_arc_sample_within_the_blend_distance() {
         let r: f64 = rng.random_range(0.003..0.04);
         let a = Vector3::new(l1, 0.0, 0.0);
         let b = a + Vector3::new(turn.cos(), turn.sin(), 0.0) * l2;
-        let p = run(
+        let p = planned(
             &arm,
             vec![
                 mv(MoveKind::J, Target::Joints(HOME.to_vec()), 0.0),
@@ -189,7 +129,7 @@ fn a_movej_blend_keeps_the_tcp_within_r_of_the_via_point() {
     let arm = arm();
     let r = 0.05;
     let via = [0.4, -1.4, 1.4, -1.5708, -1.5708, 0.0];
-    let p = run(
+    let p = planned(
         &arm,
         vec![
             mv(MoveKind::J, Target::Joints(HOME.to_vec()), 0.0),
@@ -234,7 +174,7 @@ fn a_dwell_or_a_change_of_space_cancels_the_blend() {
     let arm = arm();
     let a = at(&arm, Vector3::new(0.1, 0.0, 0.0));
     let b = at(&arm, Vector3::new(0.1, 0.1, 0.0));
-    let p = run(
+    let p = planned(
         &arm,
         vec![
             mv(MoveKind::J, Target::Joints(HOME.to_vec()), 0.0),
@@ -248,7 +188,7 @@ fn a_dwell_or_a_change_of_space_cancels_the_blend() {
     assert_eq!(p.stops, vec![0, k, p.samples.len() - 1]);
     assert_eq!(p.events.len(), 1);
     assert_eq!(p.events[0].sample, k);
-    let p = run(
+    let p = planned(
         &arm,
         vec![
             mv(MoveKind::J, Target::Joints(HOME.to_vec()), 0.0),
@@ -263,7 +203,7 @@ fn a_dwell_or_a_change_of_space_cancels_the_blend() {
 #[test]
 fn io_between_blended_motions_sits_at_the_arc_sample_nearest_the_via_point() {
     let arm = arm();
-    let p = run(
+    let p = planned(
         &arm,
         vec![
             mv(MoveKind::J, Target::Joints(HOME.to_vec()), 0.0),

@@ -1,33 +1,14 @@
 //! The timed program: rests at unblended via points and for dwells, no stop at blended
 //! corners, and I/O actions at their servo samples.
 
-// Joint values such as 1.5708 are the literal values of UR programs, not approximations of π/2.
-#![allow(clippy::approx_constant)]
+mod common;
 
-use cell_types::Pose;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
-use programs::plan::{
-    plan, tcp_velocity, time_plan, ArmKinematics, EventKind, Plan, PlanOptions, TimedPlan,
-};
-use programs::program::{Frame, Move, MoveKind, Program, Step, Target};
-use programs::robot::{Robot, UrdfOptions};
+use common::{arm, at, corner, mv, planned, tcp, HOME, V};
+use nalgebra::Vector3;
+use programs::plan::{tcp_velocity, time_plan, ArmKinematics, EventKind, Plan, TimedPlan};
+use programs::program::{MoveKind, Step, Target};
 use programs::timing::{JointLimits, Samples, TimingOptions};
-use programs::transform::to_base;
 use programs::validate::limits::{check_timed, SAMPLED_TOLERANCE};
-use std::path::Path;
-
-const HOME: [f64; 6] = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
-const V: f64 = 0.1;
-
-fn arm() -> ArmKinematics {
-    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/robots/ur5e/ur5e.urdf");
-    let robot = Robot::from_urdf_file(&urdf, &UrdfOptions::default()).unwrap();
-    ArmKinematics::new(&robot, "base_link", "tool0", Some("ur5e")).unwrap()
-}
-
-fn tcp() -> Isometry3<f64> {
-    Isometry3::translation(0.0, 0.0, 0.2)
-}
 
 fn limits() -> JointLimits {
     JointLimits {
@@ -36,42 +17,8 @@ fn limits() -> JointLimits {
     }
 }
 
-fn mv(kind: MoveKind, target: Target, blend: f64) -> Step {
-    Step::Move(Move {
-        kind,
-        target,
-        speed: Some(V),
-        acceleration: None,
-        blend,
-        time: None,
-    })
-}
-
-fn at(arm: &ArmKinematics, d: Vector3<f64>) -> Target {
-    let start = arm.fk(&HOME) * tcp();
-    Target::Pose(Pose::from_isometry(
-        Isometry3::from_parts(Translation3::from(d), UnitQuaternion::identity()) * start,
-    ))
-}
-
 fn timed(arm: &ArmKinematics, steps: Vec<Step>) -> (Plan, TimedPlan, Samples) {
-    let prog = Program {
-        name: "t".into(),
-        frame: Frame::Base,
-        tool: None,
-        tcp: None,
-        start_joints: None,
-        steps,
-    };
-    let p = plan(
-        arm,
-        &to_base(&prog, None, &tcp()).unwrap(),
-        &tcp(),
-        None,
-        &PlanOptions::default(),
-    )
-    .unwrap();
-    assert!(p.violations.is_empty(), "{:?}", p.violations);
+    let p = planned(arm, steps);
     let tp = time_plan(&p, arm, &tcp(), &limits(), &TimingOptions::default()).unwrap();
     let s = tp.timed.sample();
     assert_eq!(s.q.len(), tp.timed.sample_count());
@@ -96,14 +43,6 @@ fn tick(tp: &TimedPlan, sample: usize) -> usize {
         "sample {sample} at t/dt = {t}"
     );
     t.round() as usize
-}
-
-fn corner(arm: &ArmKinematics, r: f64) -> Vec<Step> {
-    vec![
-        mv(MoveKind::J, Target::Joints(HOME.to_vec()), 0.0),
-        mv(MoveKind::L, at(arm, Vector3::new(0.1, 0.0, 0.0)), r),
-        mv(MoveKind::L, at(arm, Vector3::new(0.1, 0.1, 0.0)), 0.0),
-    ]
 }
 
 #[test]

@@ -1,33 +1,19 @@
 //! Time parameterization of a planned program with the TCP speed of process moves.
 
-// Joint values such as 1.5708 are the literal values of UR programs, not approximations of π/2.
-#![allow(clippy::approx_constant)]
+mod common;
 
-use cell_types::Pose;
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
-use programs::plan::{plan, tcp_velocity, time_plan, ArmKinematics, PlanOptions};
-use programs::program::{Frame, Move, MoveKind, Program, Step, Target};
-use programs::robot::{Robot, UrdfOptions};
+use common::{arm, planned, tcp, HOME};
+use nalgebra::Vector3;
+use programs::plan::{tcp_velocity, time_plan};
+use programs::program::{Move, MoveKind, Step, Target};
 use programs::timing::{JointLimits, TimingOptions};
-use programs::transform::to_base;
 use programs::validate::limits::{check_timed, SAMPLED_TOLERANCE};
-use std::path::Path;
-
-const HOME: [f64; 6] = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0];
 
 #[test]
 fn process_moves_keep_their_tcp_speed_and_every_sampled_limit() {
-    let urdf = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/robots/ur5e/ur5e.urdf");
-    let robot = Robot::from_urdf_file(&urdf, &UrdfOptions::default()).unwrap();
-    let arm = ArmKinematics::new(&robot, "base_link", "tool0", Some("ur5e")).unwrap();
-    let tcp = Isometry3::translation(0.0, 0.0, 0.2);
-    let start = arm.fk(&HOME) * tcp;
-    let at = |dx: f64, dy: f64| {
-        Target::Pose(Pose::from_isometry(
-            Isometry3::from_parts(Translation3::new(dx, dy, 0.0), UnitQuaternion::identity())
-                * start,
-        ))
-    };
+    let arm = arm();
+    let tcp = tcp();
+    let at = |dx: f64, dy: f64| common::at(&arm, Vector3::new(dx, dy, 0.0));
     let mv = |kind, target, speed| {
         Step::Move(Move {
             kind,
@@ -39,28 +25,13 @@ fn process_moves_keep_their_tcp_speed_and_every_sampled_limit() {
         })
     };
     let v_process = 0.05;
-    let prog = Program {
-        name: "t".into(),
-        frame: Frame::Base,
-        tool: None,
-        tcp: None,
-        start_joints: None,
-        steps: vec![
-            mv(MoveKind::J, Target::Joints(HOME.to_vec()), None),
-            mv(MoveKind::L, at(0.0, 0.1), None),
-            mv(MoveKind::P, at(0.15, 0.1), Some(v_process)),
-            mv(MoveKind::P, at(0.15, -0.05), Some(v_process)),
-        ],
-    };
-    let p = plan(
-        &arm,
-        &to_base(&prog, None, &tcp).unwrap(),
-        &tcp,
-        None,
-        &PlanOptions::default(),
-    )
-    .unwrap();
-    assert!(p.violations.is_empty(), "{:?}", p.violations);
+    let steps = vec![
+        mv(MoveKind::J, Target::Joints(HOME.to_vec()), None),
+        mv(MoveKind::L, at(0.0, 0.1), None),
+        mv(MoveKind::P, at(0.15, 0.1), Some(v_process)),
+        mv(MoveKind::P, at(0.15, -0.05), Some(v_process)),
+    ];
+    let p = planned(&arm, steps);
     let limits = JointLimits {
         vmax: vec![1.0; 6],
         amax: vec![2.0; 6],
