@@ -142,19 +142,6 @@ pub fn run(args: &CheckArgs, json: bool) -> anyhow::Result<()> {
     )
     .map_err(|e| anyhow::anyhow!("{e}"))?;
     let t_flange_tcp = program.tcp.as_ref().map_or(tool_tcp, |p| *p.iso());
-    let robot = scene.model.robot();
-    let vmax: Vec<f64> = arm
-        .chain
-        .joints
-        .iter()
-        .map(|&j| {
-            robot.joints[j]
-                .limits
-                .map(|l| l.velocity)
-                .filter(|v| v.is_finite() && *v > 0.0)
-                .unwrap_or(std::f64::consts::PI)
-        })
-        .collect();
     let options = CheckOptions {
         plan: PlanOptions::default(),
         validate: ValidateOptions {
@@ -164,10 +151,7 @@ pub fn run(args: &CheckArgs, json: bool) -> anyhow::Result<()> {
             ..Default::default()
         },
         timing: Some((
-            JointLimits {
-                amax: vec![args.amax; vmax.len()],
-                vmax,
-            },
+            JointLimits::from_robot(scene.model.robot(), &arm.chain.joints, args.amax),
             TimingOptions::default(),
         )),
     };

@@ -718,23 +718,7 @@ async fn stages<P: FnMut(&Progress)>(
     }))?;
 
     run.start(Stage::Validate)?;
-    let robot = scene.model.robot();
-    let vmax: Vec<f64> = arm
-        .chain
-        .joints
-        .iter()
-        .map(|&j| {
-            robot.joints[j]
-                .limits
-                .map(|l| l.velocity)
-                .filter(|v| v.is_finite() && *v > 0.0)
-                .unwrap_or(std::f64::consts::PI)
-        })
-        .collect();
-    let limits = JointLimits {
-        amax: vec![rt.limits.amax; vmax.len()],
-        vmax,
-    };
+    let limits = JointLimits::from_robot(scene.model.robot(), &arm.chain.joints, rt.limits.amax);
     let options = CheckOptions {
         plan: plan_options,
         validate: ValidateOptions {

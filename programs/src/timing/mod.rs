@@ -17,6 +17,8 @@
 //! assert_eq!(samples.q.len(), (timed.duration / 0.002).round() as usize + 1);
 //! ```
 
+use crate::robot::{JointId, Robot};
+
 mod profile;
 pub mod spline;
 pub mod toppra;
@@ -81,6 +83,26 @@ pub struct JointLimits {
 }
 
 impl JointLimits {
+    /// The velocity limit the robot description gives each of `joints` (π rad/s for one that
+    /// gives none, or a limit that is not finite and positive) and `amax` for every joint: URDF
+    /// has no acceleration limits.
+    pub fn from_robot(robot: &Robot, joints: &[JointId], amax: f64) -> JointLimits {
+        let vmax: Vec<f64> = joints
+            .iter()
+            .map(|&j| {
+                robot.joints[j]
+                    .limits
+                    .map(|l| l.velocity)
+                    .filter(|v| v.is_finite() && *v > 0.0)
+                    .unwrap_or(std::f64::consts::PI)
+            })
+            .collect();
+        JointLimits {
+            amax: vec![amax; vmax.len()],
+            vmax,
+        }
+    }
+
     /// Check lengths against `dof` and that every limit is finite and positive.
     pub fn validate(&self, dof: usize) -> Result<(), TimingError> {
         for (field, v) in [("vmax", &self.vmax), ("amax", &self.amax)] {
@@ -351,5 +373,29 @@ impl TimedPath {
             out.qdd.push(qdd);
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::robot::UrdfOptions;
+    use std::path::Path;
+
+    #[test]
+    fn joint_limits_from_a_robot_take_its_velocities_and_pi_where_it_has_none() {
+        let urdf = r#"<robot name="r">
+  <link name="a"/><link name="b"/><link name="c"/>
+  <joint name="j1" type="revolute"><parent link="a"/><child link="b"/><axis xyz="0 0 1"/>
+    <limit lower="-1" upper="1" effort="1" velocity="2.5"/></joint>
+  <joint name="j2" type="continuous"><parent link="b"/><child link="c"/><axis xyz="0 0 1"/></joint>
+</robot>"#;
+        let robot =
+            Robot::from_urdf_str(urdf, Path::new("r.urdf"), &UrdfOptions::default()).unwrap();
+        let id = |name: &str| robot.joints.iter().position(|j| j.name == name).unwrap();
+        let limits = JointLimits::from_robot(&robot, &[id("j2"), id("j1")], 4.0);
+        assert_eq!(limits.vmax, vec![std::f64::consts::PI, 2.5]);
+        assert_eq!(limits.amax, vec![4.0, 4.0]);
+        assert!(limits.validate(2).is_ok());
     }
 }
