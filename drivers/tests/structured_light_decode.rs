@@ -1,79 +1,20 @@
 //! The structured-light chain in the simulated cell: the pattern sequence rendered by
-//! `sim::structured_light`, decoded and triangulated by `drivers::sensor::structured_light`,
-//! against the ray-cast ground truth. Issue bar: at 0.7 m, depth RMS ≤ 0.1 mm on valid pixels,
+//! `sim::structured_light` (the scene of `sl_support`), decoded and triangulated by
+//! `drivers::sensor::structured_light`, against the ray-cast ground truth. Issue bar: at 0.7 m, depth RMS ≤ 0.1 mm on valid pixels,
 //! shadows masked, ≥ 98 % of lit pixels valid.
 
-use cell_types::Intrinsics;
-use drivers::sensor::structured_light::{
-    decode, DecodeOptions, PatternSequence, PixelStatus, ProjectorModel, Triangulator,
-};
-use nalgebra::{Isometry3, Translation3, UnitQuaternion};
-use programs::mesh::TriMesh;
-use sim::sensors::{Instance, Material, MeshBvh, Scene};
-use sim::structured_light::{render_patterns, Lighting, PatternCamera};
+mod sl_support;
+
+use drivers::sensor::structured_light::{decode, DecodeOptions, PixelStatus, Triangulator};
+use nalgebra::Isometry3;
+use sim::structured_light::render_patterns;
+use sl_support::scene_and_camera;
 use std::sync::Arc;
-
-fn cuboid(lo: [f64; 3], hi: [f64; 3], label: u16, albedo: f32) -> Instance {
-    Instance {
-        mesh: Arc::new(MeshBvh::new(&TriMesh::cuboid(lo, hi))),
-        pose: Isometry3::identity(),
-        label,
-        material: Material {
-            albedo,
-            specular: false,
-        },
-        checker: None,
-    }
-}
-
-/// A plate 0.7 m in front of the camera with an 80 mm block on it (the block throws a projector
-/// shadow on the plate), and a Zivid-like camera–projector pair, 150 mm baseline, converging at
-/// 0.7 m.
-fn setup(width: u32, height: u32) -> (Scene, PatternCamera) {
-    let scene = Scene::new(
-        vec![
-            cuboid([-0.5, -0.4, 0.70], [0.5, 0.4, 0.72], 1, 0.6),
-            cuboid([-0.05, -0.05, 0.62], [0.05, 0.05, 0.70], 2, 0.4),
-        ],
-        vec!["none".into(), "plate".into(), "block".into()],
-    );
-    let f = width as f64 * 0.9;
-    let intrinsics = Intrinsics {
-        width: Some(width),
-        height: Some(height),
-        distortion: [-0.05, 0.01, 0.0005, -0.0003, 0.0],
-        ..Intrinsics::pinhole(
-            f,
-            f,
-            (width as f64 - 1.0) / 2.0,
-            (height as f64 - 1.0) / 2.0,
-        )
-    };
-    let sequence = PatternSequence::new(1280, 800, 16, 8).unwrap();
-    let projector = ProjectorModel {
-        projector: Intrinsics::pinhole(1100.0, 1100.0, 639.5, 399.5),
-        t_camera_projector: Isometry3::from_parts(
-            Translation3::new(0.15, 0.0, 0.0),
-            UnitQuaternion::from_euler_angles(0.0, -(0.15f64 / 0.7).atan(), 0.0),
-        ),
-    };
-    let cam = PatternCamera {
-        intrinsics,
-        width,
-        height,
-        pose: Isometry3::identity(),
-        projector,
-        sequence,
-        lighting: Lighting::default(),
-        max_range: 2.0,
-    };
-    (scene, cam)
-}
 
 #[test]
 fn decoded_depth_matches_ground_truth_at_0_7_m() {
     let (w, h) = (800, 640);
-    let (scene, cam) = setup(w, h);
+    let (scene, cam) = scene_and_camera(w, h);
     let cap = render_patterns(&scene, &cam, 7);
     let views: Vec<&[u16]> = cap.images.iter().map(|v| v.as_slice()).collect();
     let decoded = decode(
@@ -130,7 +71,7 @@ fn decoded_depth_matches_ground_truth_at_0_7_m() {
 
 #[test]
 fn same_seed_same_images_other_seed_other_noise() {
-    let (scene, cam) = setup(96, 80);
+    let (scene, cam) = scene_and_camera(96, 80);
     let a = render_patterns(&scene, &cam, 3);
     let b = render_patterns(&scene, &cam, 3);
     let c = render_patterns(&scene, &cam, 4);
@@ -149,7 +90,7 @@ async fn structured_light_sensor_over_the_simulated_source() {
     use std::time::Duration;
 
     let (w, h) = (320, 256);
-    let (scene, cam) = setup(w, h);
+    let (scene, cam) = scene_and_camera(w, h);
     let scene = Arc::new(scene);
     let info = SensorInfo {
         name: "sl".into(),
