@@ -540,6 +540,16 @@ mod tests {
         assert_eq!(p.reconnects, 0, "the first connect is not a reconnect");
     }
 
+    /// The health of a cell with only a controller, whose RTDE link is at `rtde`.
+    fn health_with_rtde_at(rtde: &str) -> Health {
+        let addrs = ControllerAddrs {
+            dashboard: "d".into(),
+            rtde: rtde.into(),
+            script: "s".into(),
+        };
+        Health::new(&addrs, &[], &[], None)
+    }
+
     fn rtde_up() -> LinkState {
         LinkState::Connected {
             protocol: drivers::ur::rtde::ProtocolVersion::V2,
@@ -554,12 +564,7 @@ mod tests {
 
     #[test]
     fn an_rtde_drop_no_tick_saw_is_still_reported_and_counted() {
-        let addrs = ControllerAddrs {
-            dashboard: "d".into(),
-            rtde: "r:30004".into(),
-            script: "s".into(),
-        };
-        let mut h = Health::new(&addrs, &[], &[], None);
+        let mut h = health_with_rtde_at("r:30004");
         let mut seen = 0;
         // steady: nothing to say
         assert!(h
@@ -596,12 +601,7 @@ mod tests {
 
     #[test]
     fn an_rtde_drop_a_tick_saw_is_a_fault_until_it_is_re_established() {
-        let addrs = ControllerAddrs {
-            dashboard: "d".into(),
-            rtde: "r:30004".into(),
-            script: "s".into(),
-        };
-        let mut h = Health::new(&addrs, &[], &[], None);
+        let mut h = health_with_rtde_at("r:30004");
         let mut seen = 0;
         let down = LinkState::Reconnecting {
             attempt: 2,
