@@ -17,9 +17,11 @@ fn tmp(name: &str) -> PathBuf {
     support::scratch("cell_cli_pose", name)
 }
 
-/// Writes model.ply (block samples with normals, part frame) and scene.ply (the block on no
-/// table, seen obliquely; camera frame). Returns the true T_scene_model.
-fn fixture() -> (String, String, Isometry3<f64>) {
+/// Writes `{test}-model.ply` (block samples with normals, part frame) and `{test}-scene.ply`
+/// (the block on no table, seen obliquely; camera frame). Returns the true T_scene_model.
+/// Each test names its own files: the tests run at once in one process, and one rewriting a
+/// file another's `cell` is reading made that one read an empty file.
+fn fixture(test: &str) -> (String, String, Isometry3<f64>) {
     let block = synth::featured_block();
     let model = sample_surface_spacing(&block, 0.0015, 400_000, 1, "part").unwrap();
     let t_camera_table = synth::camera_oblique(0.6, 0.5, -1.2);
@@ -32,7 +34,10 @@ fn fixture() -> (String, String, Isometry3<f64>) {
         ..Default::default()
     };
     let scene = synth::scene(&[(&block, t_camera_part)], &t_camera_table, &opts);
-    let (m, s) = (tmp("model.ply"), tmp("scene.ply"));
+    let (m, s) = (
+        tmp(&format!("{test}-model.ply")),
+        tmp(&format!("{test}-scene.ply")),
+    );
     io::write_cloud(&m, &model).unwrap();
     io::write_cloud(&s, &scene).unwrap();
     (
@@ -62,7 +67,7 @@ fn check_shape(doc: &Value) {
 
 #[test]
 fn localizes_with_and_without_init() {
-    let (model, scene, truth) = fixture();
+    let (model, scene, truth) = fixture("init");
     // With an initial pose 40 mm / 10° off.
     let init = truth * Isometry3::new(Vector3::new(0.03, -0.02, 0.015), Vector3::z() * 0.17);
     let init_path = tmp("init.json");
@@ -110,7 +115,7 @@ fn bad_files_exit_1_naming_file_and_problem() {
     )
     .unwrap();
     let missing = tmp("missing.ply");
-    let (model, _, _) = fixture();
+    let (model, _, _) = fixture("bad_files");
     for (m, s, what) in [
         (model.as_str(), bad.to_str().unwrap(), "bad.ply"),
         (model.as_str(), missing.to_str().unwrap(), "missing.ply"),
@@ -124,7 +129,7 @@ fn bad_files_exit_1_naming_file_and_problem() {
 
 #[test]
 fn crop_takes_negative_comma_separated_corners_and_rejects_bad_boxes() {
-    let (model, scene, truth) = fixture();
+    let (model, scene, truth) = fixture("crop");
     let init = truth * Isometry3::new(Vector3::new(0.01, -0.01, 0.005), Vector3::z() * 0.05);
     let init_path = tmp("init_crop.json");
     std::fs::write(&init_path, serde_json::to_string(&Pose(init)).unwrap()).unwrap();
