@@ -65,44 +65,63 @@ fn check_shape(doc: &Value) {
     assert_eq!(doc["status"], "found", "{doc}");
 }
 
+/// `cell pose localize --json` of `model` in `scene` at a 1.5 mm voxel and model spacing, from
+/// the pose file `init` if given, with `extra` arguments.
+fn localize_args<'a>(
+    model: &'a str,
+    scene: &'a str,
+    init: Option<&'a str>,
+    extra: &[&'a str],
+) -> Vec<&'a str> {
+    let mut args = vec![
+        "pose",
+        "localize",
+        "--model",
+        model,
+        "--scene",
+        scene,
+        "--voxel",
+        "0.0015",
+        "--spacing",
+        "0.0015",
+        "--json",
+    ];
+    if let Some(init) = init {
+        args.extend(["--init", init]);
+    }
+    args.extend(extra);
+    args
+}
+
+/// Writes `pose` to the scratch file `name`; returns its path.
+fn pose_file(name: &str, pose: &Isometry3<f64>) -> String {
+    let path = tmp(name);
+    std::fs::write(&path, serde_json::to_string(&Pose(*pose)).unwrap()).unwrap();
+    path.to_string_lossy().into()
+}
+
+/// Runs `args`, which must succeed; returns the document and its pose error against `truth`
+/// (m, rad).
+fn localized(args: &[&str], truth: &Isometry3<f64>) -> (Value, f64, f64) {
+    let (code, out, err) = run(args);
+    assert_eq!(code, 0, "{err}");
+    let doc: Value = serde_json::from_str(&out).unwrap();
+    let (dt, dr) = pose_error(&pose_of(&doc), truth);
+    (doc, dt, dr)
+}
+
 #[test]
 fn localizes_with_and_without_init() {
     let (model, scene, truth) = fixture("init");
     // With an initial pose 40 mm / 10° off.
     let init = truth * Isometry3::new(Vector3::new(0.03, -0.02, 0.015), Vector3::z() * 0.17);
-    let init_path = tmp("init.json");
-    std::fs::write(&init_path, serde_json::to_string(&Pose(init)).unwrap()).unwrap();
-    let args_init = [
-        "pose",
-        "localize",
-        "--model",
-        &model,
-        "--scene",
-        &scene,
-        "--voxel",
-        "0.0015",
-        "--spacing",
-        "0.0015",
-        "--init",
-        init_path.to_str().unwrap(),
-        "--json",
-    ];
-    let (code, out, err) = run(&args_init);
-    assert_eq!(code, 0, "{err}");
-    let doc: Value = serde_json::from_str(&out).unwrap();
+    let init = pose_file("init.json", &init);
+    let (doc, dt, dr) = localized(&localize_args(&model, &scene, Some(&init), &[]), &truth);
     check_shape(&doc);
-    let (dt, dr) = pose_error(&pose_of(&doc), &truth);
     assert!(dt < 0.0005 && dr < 0.1f64.to_radians(), "{dt} {dr}");
     // From the model alone (global registration).
-    let (code, out, err) = run(&args_init[..args_init.len() - 3]
-        .iter()
-        .chain(&["--json"])
-        .copied()
-        .collect::<Vec<_>>());
-    assert_eq!(code, 0, "{err}");
-    let doc: Value = serde_json::from_str(&out).unwrap();
+    let (doc, dt, dr) = localized(&localize_args(&model, &scene, None, &[]), &truth);
     check_shape(&doc);
-    let (dt, dr) = pose_error(&pose_of(&doc), &truth);
     assert!(dt < 0.0005 && dr < 0.1f64.to_radians(), "{dt} {dr}");
 }
 
@@ -131,8 +150,7 @@ fn bad_files_exit_1_naming_file_and_problem() {
 fn crop_takes_negative_comma_separated_corners_and_rejects_bad_boxes() {
     let (model, scene, truth) = fixture("crop");
     let init = truth * Isometry3::new(Vector3::new(0.01, -0.01, 0.005), Vector3::z() * 0.05);
-    let init_path = tmp("init_crop.json");
-    std::fs::write(&init_path, serde_json::to_string(&Pose(init)).unwrap()).unwrap();
+    let init = pose_file("init_crop.json", &init);
     // a 0.5 m box around the part (camera frame: x and y of the part are small, some negative)
     let c = truth.translation.vector;
     let crop = format!(
@@ -145,33 +163,13 @@ fn crop_takes_negative_comma_separated_corners_and_rejects_bad_boxes() {
         c.z + 0.25
     );
     assert!(crop.contains("=-") || crop.contains(",-"), "{crop}");
-    let base = [
-        "pose",
-        "localize",
-        "--model",
-        &model,
-        "--scene",
-        &scene,
-        "--voxel",
-        "0.0015",
-        "--spacing",
-        "0.0015",
-        "--init",
-        init_path.to_str().unwrap(),
-        "--json",
-    ];
-    let with = |extra: &str| {
-        let mut a: Vec<&str> = base.to_vec();
-        a.push(extra);
-        run(&a)
-    };
-    let (code, out, err) = with(&crop);
-    assert_eq!(code, 0, "{err}");
-    let doc: Value = serde_json::from_str(&out).unwrap();
-    let (dt, _) = pose_error(&pose_of(&doc), &truth);
+    let (_, dt, _) = localized(
+        &localize_args(&model, &scene, Some(&init), &[&crop]),
+        &truth,
+    );
     assert!(dt < 0.0005, "{dt}");
     for bad in ["--crop=-0.1,0,0,0.1,0.1", "--crop=0.1,0,0,-0.1,0.1,0.1"] {
-        let (code, _, err) = with(bad);
+        let (code, _, err) = run(&localize_args(&model, &scene, Some(&init), &[bad]));
         assert_ne!(code, 0, "{bad}");
         assert!(err.contains("--crop"), "{bad}: {err}");
     }
