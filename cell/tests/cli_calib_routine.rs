@@ -4,14 +4,13 @@
 use calib::se3::pose_error;
 use cell::calibrate::sim_adapter::{WorldMotion, WorldSensor};
 use cell::calibrate::{
-    execute, plan_views, write_calibration, CellContext, PlanOptions, RoutineOptions, WriteOutcome,
+    execute, plan_views, write_calibration, CellContext, PlanOptions, WriteOutcome,
 };
 use cell_types::cell::CellDescription;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use sim::world::World;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
-use std::time::Duration;
 
 fn demo_cell() -> CellDescription {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
@@ -56,14 +55,7 @@ fn routine_on_the_simulated_cell_meets_the_quality_bar() {
 
     let mut motion = WorldMotion(world.clone());
     let mut log = Vec::new();
-    let opts = RoutineOptions {
-        setup: ctx.nominal.setup,
-        board: ctx.board,
-        holdout_every: 5,
-        capture_timeout: Duration::from_secs(10),
-        robot_id: ctx.robot_id.clone(),
-        sensor_name: ctx.sensor.clone(),
-    };
+    let opts = ctx.routine_options();
     let fk = |q: &[f64]| ctx.fk(q);
     let doc = execute(&mut motion, &mut sensor, &fk, &plan, &opts, &mut |p| {
         log.push(p.to_string())
@@ -173,14 +165,7 @@ fn routine_over_the_ur_controller_meets_the_quality_bar() {
     .unwrap();
     assert_eq!(plan.len(), 15, "rejected: {rejected:#?}");
     let mut motion = UrMotion::new(control.clone(), rt.handle().clone());
-    let opts = RoutineOptions {
-        setup: ctx.nominal.setup,
-        board: ctx.board,
-        holdout_every: 5,
-        capture_timeout: Duration::from_secs(10),
-        robot_id: ctx.robot_id.clone(),
-        sensor_name: ctx.sensor.clone(),
-    };
+    let opts = ctx.routine_options();
     let fk = |q: &[f64]| ctx.fk(q);
     let mut log = Vec::new();
     let doc = execute(&mut motion, &mut sensor, &fk, &plan, &opts, &mut |p| {

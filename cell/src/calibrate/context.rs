@@ -2,6 +2,7 @@
 //! nominal mounting, the board and its nominal pose, the calibration file path.
 
 use super::plan::Nominal;
+use super::routine::RoutineOptions;
 use crate::cli::robot_check::{build_model, CheckArgs};
 use anyhow::{anyhow, bail, Context};
 use calib::synth::Board;
@@ -11,6 +12,7 @@ use nalgebra::Isometry3;
 use programs::collision::CollisionModel;
 use programs::robot::UrIk;
 use std::path::PathBuf;
+use std::time::Duration;
 
 /// The cell as the routine sees it.
 pub struct CellContext {
@@ -140,6 +142,19 @@ impl CellContext {
             flange,
             t_base_root: t_root_base.inverse(),
         })
+    }
+
+    /// The routine's options for this cell: every 5th view held back for verification, 10 s
+    /// for each capture, the robot's and the sensor's names for the calibration file.
+    pub fn routine_options(&self) -> RoutineOptions {
+        RoutineOptions {
+            setup: self.nominal.setup,
+            board: self.board,
+            holdout_every: 5,
+            capture_timeout: Duration::from_secs(10),
+            robot_id: self.robot_id.clone(),
+            sensor_name: self.sensor.clone(),
+        }
     }
 
     /// `T_base_flange` of joint values (from the robot model).

@@ -8,7 +8,7 @@
 
 use crate::calibrate::ur_motion::UrMotion;
 use crate::calibrate::{
-    execute, plan_views, write_calibration, CellContext, PlanOptions, RoutineOptions, WriteOutcome,
+    execute, plan_views, write_calibration, CellContext, PlanOptions, WriteOutcome,
 };
 use crate::jobs::startup::{connect_controller_with, ControllerAddrs, SIM_WATCHDOG};
 use anyhow::{anyhow, bail, Context};
@@ -160,14 +160,7 @@ fn run_routine(
         plan.len(),
         rejected.len()
     );
-    let opts = RoutineOptions {
-        setup: ctx.nominal.setup,
-        board: ctx.board,
-        holdout_every: 5,
-        capture_timeout: Duration::from_secs(10),
-        robot_id: ctx.robot_id.clone(),
-        sensor_name: ctx.sensor.clone(),
-    };
+    let opts = ctx.routine_options();
     let fk = |q: &[f64]| ctx.fk(q);
     let doc = execute(motion, sensor, &fk, &plan, &opts, &mut |p| eprintln!("{p}"))?;
     let path = a

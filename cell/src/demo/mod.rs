@@ -21,7 +21,7 @@
 pub mod artifacts;
 
 use crate::calibrate::ur_motion::UrMotion;
-use crate::calibrate::{execute, plan_views, CellContext, PlanOptions, RoutineOptions};
+use crate::calibrate::{execute, plan_views, CellContext, PlanOptions};
 use crate::jobs::execute::path_error_euclidean;
 use crate::jobs::pipeline::{joint_motion_collision, resolve_program};
 use crate::jobs::startup::{connect_controller_with, ControllerAddrs, SIM_WATCHDOG};
@@ -42,7 +42,7 @@ use serde_json::{json, Value};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 /// The demo cell shipped with the sources.
 pub fn default_cell_path() -> PathBuf {
@@ -222,14 +222,7 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             &q0,
             &popts,
         )?;
-        let opts = RoutineOptions {
-            setup: ctx.nominal.setup,
-            board: ctx.board,
-            holdout_every: 5,
-            capture_timeout: Duration::from_secs(10),
-            robot_id: ctx.robot_id.clone(),
-            sensor_name: ctx.sensor.clone(),
-        };
+        let opts = ctx.routine_options();
         let fk = |q: &[f64]| ctx.fk(q);
         let doc = execute(&mut motion, &mut sensor, &fk, &plan, &opts, &mut |p| {
             say(format!("calibration: {p}"))
