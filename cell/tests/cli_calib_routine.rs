@@ -3,9 +3,7 @@
 
 use calib::se3::pose_error;
 use cell::calibrate::sim_adapter::{WorldMotion, WorldSensor};
-use cell::calibrate::{
-    execute, plan_views, write_calibration, CellContext, PlanOptions, WriteOutcome,
-};
+use cell::calibrate::{execute, write_calibration, CellContext, PlanOptions, WriteOutcome};
 use cell_types::cell::CellDescription;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use sim::world::World;
@@ -30,16 +28,7 @@ fn routine_on_the_simulated_cell_meets_the_quality_bar() {
     let q0 = world.lock().unwrap().joints().to_vec();
     let mut sensor = WorldSensor::new(world.clone(), "zivid").unwrap();
     let k = drivers::sensor::Sensor::intrinsics(&sensor);
-    let (plan, rejected) = plan_views(
-        &ctx.ik,
-        &ctx.model,
-        &ctx.nominal,
-        &ctx.board,
-        &k,
-        &q0,
-        &PlanOptions::default(),
-    )
-    .unwrap();
+    let (plan, rejected) = ctx.plan_views(&k, &q0, &PlanOptions::default()).unwrap();
     assert_eq!(plan.len(), 15, "rejected: {rejected:#?}");
     // Tilts about both in-plane axes.
     let span = |i: usize| {
@@ -153,16 +142,7 @@ fn routine_over_the_ur_controller_meets_the_quality_bar() {
     let mut sensor = sc.sensor("zivid").unwrap();
     let k = drivers::sensor::Sensor::intrinsics(&sensor);
     let q0 = control.status().actual_q.to_vec();
-    let (plan, rejected) = plan_views(
-        &ctx.ik,
-        &ctx.model,
-        &ctx.nominal,
-        &ctx.board,
-        &k,
-        &q0,
-        &PlanOptions::default(),
-    )
-    .unwrap();
+    let (plan, rejected) = ctx.plan_views(&k, &q0, &PlanOptions::default()).unwrap();
     assert_eq!(plan.len(), 15, "rejected: {rejected:#?}");
     let mut motion = UrMotion::new(control.clone(), rt.handle().clone());
     let opts = ctx.routine_options();

@@ -1,13 +1,14 @@
 //! What the routine needs from `cell.toml`: the robot's IK and collision model, the sensor's
 //! nominal mounting, the board and its nominal pose, the calibration file path.
 
-use super::plan::Nominal;
+use super::plan::{plan_views, Nominal, PlanOptions, PlannedView};
 use super::routine::RoutineOptions;
 use crate::cli::robot_check::{build_model, CheckArgs};
 use anyhow::{anyhow, bail, Context};
 use calib::synth::Board;
 use calib::Setup;
 use cell_types::cell::{CellDescription, Mount};
+use cell_types::Intrinsics;
 use nalgebra::Isometry3;
 use programs::collision::CollisionModel;
 use programs::robot::UrIk;
@@ -142,6 +143,25 @@ impl CellContext {
             flange,
             t_base_root: t_root_base.inverse(),
         })
+    }
+
+    /// [`plan_views`] for this cell's robot, sensor mounting and board: the views and the
+    /// reasons candidates were rejected.
+    pub fn plan_views(
+        &self,
+        intrinsics: &Intrinsics,
+        q_start: &[f64],
+        opts: &PlanOptions,
+    ) -> anyhow::Result<(Vec<PlannedView>, Vec<String>)> {
+        plan_views(
+            &self.ik,
+            &self.model,
+            &self.nominal,
+            &self.board,
+            intrinsics,
+            q_start,
+            opts,
+        )
     }
 
     /// The routine's options for this cell: every 5th view held back for verification, 10 s

@@ -7,9 +7,7 @@
 //! `--json`, one JSON document) to stdout.
 
 use crate::calibrate::ur_motion::UrMotion;
-use crate::calibrate::{
-    execute, plan_views, write_calibration, CellContext, PlanOptions, WriteOutcome,
-};
+use crate::calibrate::{execute, write_calibration, CellContext, PlanOptions, WriteOutcome};
 use crate::jobs::startup::{connect_controller_with, ControllerAddrs, SIM_WATCHDOG};
 use anyhow::{anyhow, bail, Context};
 use cell_types::cell::CellDescription;
@@ -146,15 +144,7 @@ fn run_routine(
         distance: a.distance,
         ..Default::default()
     };
-    let (plan, rejected) = plan_views(
-        &ctx.ik,
-        &ctx.model,
-        &ctx.nominal,
-        &ctx.board,
-        &k,
-        q0,
-        &popts,
-    )?;
+    let (plan, rejected) = ctx.plan_views(&k, q0, &popts)?;
     eprintln!(
         "planned {} views ({} candidates rejected: unreachable, colliding or board out of view)",
         plan.len(),

@@ -21,7 +21,7 @@
 pub mod artifacts;
 
 use crate::calibrate::ur_motion::UrMotion;
-use crate::calibrate::{execute, plan_views, CellContext, PlanOptions};
+use crate::calibrate::{execute, CellContext, PlanOptions};
 use crate::jobs::execute::path_error_euclidean;
 use crate::jobs::pipeline::{joint_motion_collision, resolve_program};
 use crate::jobs::startup::{connect_controller_with, ControllerAddrs, SIM_WATCHDOG};
@@ -213,15 +213,7 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             views,
             ..Default::default()
         };
-        let (plan, _rejected) = plan_views(
-            &ctx.ik,
-            &ctx.model,
-            &ctx.nominal,
-            &ctx.board,
-            &k,
-            &q0,
-            &popts,
-        )?;
+        let (plan, _rejected) = ctx.plan_views(&k, &q0, &popts)?;
         let opts = ctx.routine_options();
         let fk = |q: &[f64]| ctx.fk(q);
         let doc = execute(&mut motion, &mut sensor, &fk, &plan, &opts, &mut |p| {
