@@ -16,7 +16,7 @@ mod serve_support;
 use drivers::ur::control::error_code;
 use drivers::ur::rtde::{RtdeClient, RtdeConfig};
 use serde_json::Value;
-use serve_support::{demo_cell_in, http, scratch, swing_program};
+use serve_support::{demo_cell_in, http, post_job, scratch, swing_program};
 use std::io::{BufRead, BufReader};
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
@@ -254,14 +254,7 @@ async fn serve_killed_mid_job_the_watchdog_stops_the_robot_and_the_restart_journ
     let mut motion = robot.subscribe();
 
     let (serve1, api) = serve("serve-1", &serve_dir, &cell, &token, &journal);
-    let (code, r) = http(
-        api,
-        "POST",
-        "/api/jobs",
-        Some(TOKEN),
-        r#"{"program": "swing"}"#,
-    )
-    .await;
+    let (code, r) = post_job(api, TOKEN, "swing").await;
     assert_eq!(code, 202, "{r}");
     let id = r["id"].as_str().unwrap().to_string();
     tokio::time::timeout(

@@ -264,14 +264,7 @@ pub async fn serve_through_rtde_proxy(
 
 /// `POST /api/jobs {"program": program}` with the bearer `token`; asserts 202, returns the id.
 pub async fn start_job(s: &cell::serve::Service, token: &str, program: &str) -> String {
-    let (code, r) = http(
-        s.api_addr(),
-        "POST",
-        "/api/jobs",
-        Some(token),
-        &format!("{{\"program\": \"{program}\"}}"),
-    )
-    .await;
+    let (code, r) = post_job(s.api_addr(), token, program).await;
     assert_eq!(code, 202, "{r}");
     r["id"].as_str().unwrap().to_string()
 }

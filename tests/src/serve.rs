@@ -95,6 +95,13 @@ pub async fn http(
     )
 }
 
+/// `POST /api/jobs` for the cell's program `program`, with `token`: the status code and the
+/// answer.
+pub async fn post_job(api: SocketAddr, token: &str, program: &str) -> (u16, serde_json::Value) {
+    let body = serde_json::json!({ "program": program }).to_string();
+    http(api, "POST", "/api/jobs", Some(token), &body).await
+}
+
 /// The UR home pose the serve tests' programs start from (rad).
 pub const SWING_HOME: [f64; 6] = [
     0.0,

@@ -67,14 +67,7 @@ async fn a_job_succeeds_a_second_at_once_is_rejected_abort_stops_the_robot() {
 
     let id = start_job(&s, TOKEN, "short").await;
     // two jobs at once: the second is rejected, naming the first
-    let (code, e) = http(
-        s.api_addr(),
-        "POST",
-        "/api/jobs",
-        Some(TOKEN),
-        r#"{"program": "short"}"#,
-    )
-    .await;
+    let (code, e) = post_job(s.api_addr(), TOKEN, "short").await;
     assert_eq!(code, 409, "{e}");
     assert!(e["error"].as_str().unwrap().contains(&id), "{e}");
     let j = wait_job_end(&s, &id, Duration::from_secs(60), || {}).await;
@@ -197,14 +190,7 @@ async fn protective_stop_mid_job_fails_it_and_the_cell_refuses_jobs_until_cleare
         .as_str()
         .unwrap()
         .contains("protective stop"));
-    let (code, e) = http(
-        s.api_addr(),
-        "POST",
-        "/api/jobs",
-        Some(TOKEN),
-        r#"{"program": "short"}"#,
-    )
-    .await;
+    let (code, e) = post_job(s.api_addr(), TOKEN, "short").await;
     assert_eq!(code, 503, "{e}");
     assert!(
         e["error"].as_str().unwrap().contains("protective stop"),

@@ -327,28 +327,14 @@ async fn calibration_missing_or_with_large_residuals_refuses_jobs_and_nothing_mo
     );
     assert_eq!(s.status()["state"], "not_ready");
     let q0 = s.sim().unwrap().emulator().state().actual_q;
-    let (code, e) = http(
-        s.api_addr(),
-        "POST",
-        "/api/jobs",
-        Some(TOKEN),
-        r#"{"program": "door_spray"}"#,
-    )
-    .await;
+    let (code, e) = post_job(s.api_addr(), TOKEN, "door_spray").await;
     assert_eq!(code, 503, "{e}");
     assert!(e["error"].as_str().unwrap().contains("zivid.json"), "{e}");
 
     // a calibration written while serving, but with 5 px residuals: still refused, and the
     // error says which file, which field and the limit
     write_truth_calibration(&cell, None, 5.0);
-    let (code, e) = http(
-        s.api_addr(),
-        "POST",
-        "/api/jobs",
-        Some(TOKEN),
-        r#"{"program": "door_spray"}"#,
-    )
-    .await;
+    let (code, e) = post_job(s.api_addr(), TOKEN, "door_spray").await;
     assert_eq!(code, 503, "{e}");
     let msg = e["error"].as_str().unwrap();
     assert!(
