@@ -453,15 +453,14 @@ fn for_tiles<B: Send>(
             let nrows = TILE.min(height.saturating_sub(y0));
             q.clear();
             q.extend((y0 * width..(y0 + nrows) * width).map(|i| q_of(i).unwrap_or([f32::NAN; 2])));
-            // `q` is indexed from the band's first pixel.
-            let y0 = 0;
-            let first = ty * TILE * width;
+            // `q`, like the band, is indexed from the band's first pixel.
+            let first = y0 * width;
             for tx in 0..tiles_x {
                 let xs = tx * TILE..((tx + 1) * TILE).min(width);
                 let mut tb = EMPTY;
                 for y in 0..nrows {
                     for x in xs.clone() {
-                        let qi = q[(y0 + y) * width + x];
+                        let qi = q[y * width + x];
                         if !qi[0].is_nan() {
                             grow(&mut tb, qi);
                         }
