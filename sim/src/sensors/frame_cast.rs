@@ -411,262 +411,349 @@ struct Cand {
     cone: Cone,
 }
 
-/// Rows of pixels in each band of the frame that [`cast_frame`] and [`occluded_frame`] hand
-/// their results out by: band `k` holds pixels `k · BAND_ROWS · width ..` of the row-major
-/// image.
-pub(crate) const BAND_ROWS: usize = TILE;
-
-/// What one pixel's loop gets: the pixel's projective coordinate and the candidates, all the
-/// triangles whose boxes contain it (and more) in [`Grid::gather`]'s order; `None` for a pixel
-/// without a coordinate (`q` NaN), which must be handled one at a time.
-type OnGrid<'c> = Option<(&'c [Cand], [f32; 2])>;
-
-/// Runs `f(band, j, i, on_grid)` for every pixel `i` of the `[width, height]` image, `j` being
-/// its index within its band (`bands` yields one output per band of [`BAND_ROWS`] rows, in
-/// order); `q_of(i)` is pixel `i`'s projective coordinate, if it has one.
-///
-/// The coordinates are computed band by band into a buffer each thread keeps, not for the whole
-/// frame first: a frame's worth is 10 MB written, read and freed.
-fn for_tiles<B: Send>(
-    grid: &Grid,
-    q_of: impl Fn(usize) -> Option<[f32; 2]> + Sync,
-    [width, height]: [usize; 2],
-    bands: impl IndexedParallelIterator<Item = B>,
-    tris: &Tris,
-    f: impl Fn(&mut B, usize, usize, OnGrid) + Sync,
-) {
-    if width == 0 {
-        return;
-    }
-    let tiles_x = width.div_ceil(TILE);
-    bands.enumerate().for_each_init(
-        || {
-            (
-                vec![0u32; tris.tri.len()],
-                Vec::new(),
-                Vec::new(),
-                Vec::new(),
-            )
-        },
-        |(stamp, ids, cands, q), (ty, mut band)| {
-            let y0 = ty * TILE;
-            let nrows = TILE.min(height.saturating_sub(y0));
-            q.clear();
-            q.extend((y0 * width..(y0 + nrows) * width).map(|i| q_of(i).unwrap_or([f32::NAN; 2])));
-            // `q`, like the band, is indexed from the band's first pixel.
-            let first = y0 * width;
-            for tx in 0..tiles_x {
-                let xs = tx * TILE..((tx + 1) * TILE).min(width);
-                let mut tb = EMPTY;
-                for y in 0..nrows {
-                    for x in xs.clone() {
-                        let qi = q[y * width + x];
-                        if !qi[0].is_nan() {
-                            grow(&mut tb, qi);
-                        }
-                    }
-                }
-                cands.clear();
-                if tb[0] <= tb[2] {
-                    let tag = (ty * tiles_x + tx + 1) as u32;
-                    grid.gather(&tb, stamp, tag, ids);
-                    cands.extend(ids.iter().map(|&g| Cand {
-                        b: grid.boxes[g as usize],
-                        zlo: grid.zlo[g as usize],
-                        g,
-                        inst: tris.inst[g as usize],
-                        cone: grid.cones[g as usize],
-                    }));
-                }
-                for y in 0..nrows {
-                    for x in xs.clone() {
-                        let j = y * width + x;
-                        let qi = q[j];
-                        let on_grid = (!qi[0].is_nan()).then_some((&cands[..], qi));
-                        f(&mut band, j, first + j, on_grid);
-                    }
-                }
-            }
-        },
-    );
+/// One thread's scratch for gathering tiles' candidates from one grid.
+struct Gather {
+    stamp: Vec<u32>,
+    ids: Vec<u32>,
+    cands: Vec<Cand>,
 }
 
-/// The box of the projective coordinates `q_of(i)` of pixels `0..n` that have one, and the
-/// largest of the `z` that comes with each.
-fn range_of(n: usize, q_of: impl Fn(usize) -> Option<([f32; 2], f32)> + Sync) -> (QBox, f32) {
+impl Gather {
+    fn new(tris: &Tris) -> Self {
+        Gather {
+            stamp: vec![0; tris.tri.len()],
+            ids: Vec::new(),
+            cands: Vec::new(),
+        }
+    }
+
+    /// The candidates of a tile whose pixels' projective coordinates have the box `tb`: every
+    /// triangle whose box contains one of them (and more), in [`Grid::gather`]'s order; none for
+    /// an empty box. `tag` must differ from every earlier tile's.
+    fn gather(&mut self, grid: &Grid, tris: &Tris, tb: &QBox, tag: u32) -> &[Cand] {
+        self.cands.clear();
+        if tb[0] <= tb[2] {
+            grid.gather(tb, &mut self.stamp, tag, &mut self.ids);
+            self.cands.extend(self.ids.iter().map(|&g| Cand {
+                b: grid.boxes[g as usize],
+                zlo: grid.zlo[g as usize],
+                g,
+                inst: tris.inst[g as usize],
+                cone: grid.cones[g as usize],
+            }));
+        }
+        &self.cands
+    }
+}
+
+/// Rows of pixels in each band of the frame that [`cast_frame`] hands its results out by: band
+/// `k` holds pixels `k · BAND_ROWS · width ..` of the row-major image.
+pub(crate) const BAND_ROWS: usize = TILE;
+
+/// The box of the projective coordinates `q_of(i)` of pixels `0..n` that have one.
+fn range_of(n: usize, q_of: impl Fn(usize) -> Option<[f32; 2]> + Sync) -> QBox {
     (0..n)
         .into_par_iter()
         .filter_map(&q_of)
         .fold(
-            || (EMPTY, 0f32),
-            |(mut b, z), (q, zq)| {
+            || EMPTY,
+            |mut b, q| {
                 grow(&mut b, q);
-                (b, z.max(zq))
+                b
             },
         )
         .reduce(
-            || (EMPTY, 0f32),
-            |(mut a, za), (b, zb)| {
+            || EMPTY,
+            |mut a, b| {
                 grow(&mut a, [b[0], b[1]]);
                 grow(&mut a, [b[2], b[3]]);
-                (a, za.max(zb))
+                a
             },
         )
 }
 
+/// Shadow rays that [`cast_frame`] casts along with the primary rays: [`Scene::occluded`]`(a,
+/// emitter, eps)` from every scene point `a` that `put` hands back.
+pub(crate) struct ShadowRays {
+    /// Scene frame; its view frame has the camera's orientation (its z axis should point at the
+    /// points).
+    pub emitter: V3,
+    pub eps: f32,
+    /// Camera-frame z range of the points: the emitter's grid covers the camera's view at these
+    /// depths (a point outside it is tested on its own, as are points off the camera's grid).
+    pub depths: [f32; 2],
+}
+
+/// The emitter's grid over the camera's view at depths `depths`: the q box of the frustum's
+/// corners and their largest z (emitter view frame, `emitter_c` the emitter in the camera
+/// frame), grown by more than a point's rounding so that the frustum's points are inside; `None`
+/// if a corner cannot take the emitter's grid.
+fn emitter_range(range: &QBox, depths: [f32; 2], emitter_c: &V3) -> Option<(QBox, f32)> {
+    if range[0] > range[2] {
+        return None;
+    }
+    // The frustum is convex and, when every corner is in front of the emitter, so is its
+    // projection: the corners' box bounds every point's q.
+    let mut b = EMPTY;
+    let mut zmax = 0f64;
+    for qx in [range[0], range[2]] {
+        for qy in [range[1], range[3]] {
+            for z in depths {
+                let z = z as f64;
+                let e = D3::new(qx as f64 * z, qy as f64 * z, z) - emitter_c.cast::<f64>();
+                let n = e.norm();
+                if e.z < MIN_DZ as f64 * n * 1.01 {
+                    return None;
+                }
+                grow(&mut b, [(e.x / e.z) as f32, (e.y / e.z) as f32]);
+                zmax = zmax.max(e.z);
+            }
+        }
+    }
+    let m = 1e-4 * (1.0 + b.iter().fold(0f32, |m, v| m.max(v.abs())));
+    Some((
+        [b[0] - m, b[1] - m, b[2] + m, b[3] + m],
+        (zmax * (1.0 + 1e-4) + 1e-4) as f32,
+    ))
+}
+
 /// [`Scene::cast`] of the ray from the camera centre along every pixel's ray `i` (`rays`:
-/// unit, camera frame, row-major with `width` per row), handed to `put(band, j, i, hit)` with
-/// `bands` as in [`for_tiles`].
+/// unit, camera frame, row-major with `width` per row), handed to `put(band, j, i, hit)`, `j`
+/// being the pixel's index within its band (`bands` yields one output per band of
+/// [`BAND_ROWS`] rows, in order). With `shadows`, `put` may hand back a scene point, and
+/// `shadowed(band, j)` runs for each such pixel whose shadow ray is blocked (without, what
+/// `put` returns is ignored).
 ///
 /// The hits go straight to the caller instead of into a frame of [`SceneHit`]s: at 48 bytes a
-/// pixel that buffer's writing, reading and freeing cost more than a tenth of a frame.
+/// pixel that buffer's writing, reading and freeing cost more than a tenth of a frame. The
+/// shadow rays of a tile are cast right after its primary rays, for the same reason: a frame of
+/// shadow points is 21 MB.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn cast_frame<B: Send>(
     scene: &Scene,
     t_scene_camera: &Isometry3<f32>,
     rays: &[V3],
     width: usize,
     tmax: f32,
+    shadows: Option<&ShadowRays>,
     bands: impl IndexedParallelIterator<Item = B>,
-    put: impl Fn(&mut B, usize, usize, Option<SceneHit>) + Sync,
+    put: impl Fn(&mut B, usize, usize, Option<SceneHit>) -> Option<V3> + Sync,
+    shadowed: impl Fn(&mut B, usize) + Sync,
 ) {
+    if width == 0 {
+        return;
+    }
     let (origin, rot_sc) = (&t_scene_camera.translation.vector, &t_scene_camera.rotation);
+    let rot_cs = rot_sc.inverse();
     let q_of = |i: usize| project_ray(&rays[i]);
     let tris = Tris::new(scene);
-    let (range, _) = range_of(rays.len(), |i| q_of(i).map(|q| (q, 0.0)));
+    let range = range_of(rays.len(), q_of);
     // Every point at distance t < tmax has z < tmax.
-    let grid = Grid::build(
-        scene,
-        &tris,
-        origin,
-        &rot_sc.inverse(),
-        &range,
-        tmax as f64 * 1.01,
-    );
+    let grid = Grid::build(scene, &tris, origin, &rot_cs, &range, tmax as f64 * 1.01);
     let lo: Vec<V3> = (0..scene.instances.len())
         .map(|i| (scene.to_local(i) * Point3::from(*origin)).coords)
         .collect();
-    let size = [width, rays.len() / width.max(1)];
-    for_tiles(&grid, q_of, size, bands, &tris, |band, j, i, on_grid| {
-        let d = rot_sc * rays[i];
-        let Some((cands, qi)) = on_grid else {
-            // Too far off the view axis for the grid.
-            return put(band, j, i, scene.cast(origin, &d, tmax));
-        };
-        let mut best: Option<(u32, f32, V3)> = None;
-        let mut tbest = tmax;
-        let mut cur = u32::MAX;
-        let mut ld = V3::zeros();
-        for c in cands {
-            if c.zlo > tbest {
-                // This and every later candidate lie beyond the nearest hit.
-                break;
-            }
-            if !contains(&c.b, qi) || !c.cone.admits(&rays[i]) {
-                continue;
-            }
-            let (g, inst) = (c.g, c.inst);
-            if inst != cur {
-                cur = inst;
-                ld = scene.to_local(inst as usize).rotation * d;
-            }
-            if let Some(t) = intersect(tris.tri[g as usize], &lo[inst as usize], &ld) {
-                // The nearest hit below tmax; an equal t goes to the lower number, so to
-                // the lower instance (as `Scene::cast`) and within it the lower slot.
-                let wins = match best {
-                    None => t < tmax,
-                    Some((gb, tb, _)) => t < tb || (t == tb && g < gb),
+    // Every point of the segment from a point to the emitter has the point's q and no larger
+    // z, so the emitter's grid needs the triangles at z ≤ the frustum's farthest.
+    let shadow_grid = shadows.and_then(|s| {
+        let (range_e, zmax_e) = emitter_range(&range, s.depths, &(rot_cs * (s.emitter - origin)))?;
+        let grid_e = Grid::build(
+            scene,
+            &tris,
+            &s.emitter,
+            &rot_cs,
+            &range_e,
+            zmax_e as f64 * 1.01 + 1e-3,
+        );
+        Some((grid_e, range_e, zmax_e))
+    });
+    let height = rays.len() / width;
+    let tiles_x = width.div_ceil(TILE);
+    bands.enumerate().for_each_init(
+        || {
+            let scratch = (Gather::new(&tris), Vec::new(), Vec::new());
+            let shadow_scratch = shadow_grid.as_ref().map(|_| Gather::new(&tris));
+            (scratch, shadow_scratch)
+        },
+        |((prim, q, pts), shad), (ty, mut band)| {
+            let y0 = ty * TILE;
+            let nrows = TILE.min(height.saturating_sub(y0));
+            // The band's projective coordinates, computed band by band into a buffer each
+            // thread keeps (a frame's worth is 10 MB) and, like the band, indexed from the
+            // band's first pixel.
+            let first = y0 * width;
+            q.clear();
+            q.extend((first..first + nrows * width).map(|i| q_of(i).unwrap_or([f32::NAN; 2])));
+            for tx in 0..tiles_x {
+                let xs = tx * TILE..((tx + 1) * TILE).min(width);
+                let tag = (ty * tiles_x + tx + 1) as u32;
+                let mut tb = EMPTY;
+                for y in 0..nrows {
+                    for qi in &q[y * width + xs.start..y * width + xs.end] {
+                        if !qi[0].is_nan() {
+                            grow(&mut tb, *qi);
+                        }
+                    }
+                }
+                let cands = prim.gather(&grid, &tris, &tb, tag);
+                pts.clear();
+                for y in 0..nrows {
+                    for x in xs.clone() {
+                        let j = y * width + x;
+                        let i = first + j;
+                        let d = rot_sc * rays[i];
+                        let hit = if q[j][0].is_nan() {
+                            // Too far off the view axis for the grid.
+                            scene.cast(origin, &d, tmax)
+                        } else {
+                            nearest_hit(scene, &tris, &lo, cands, q[j], &rays[i], &d, tmax)
+                        };
+                        if let Some(a) = put(&mut band, j, i, hit) {
+                            pts.push((j, a));
+                        }
+                    }
+                }
+                let Some(s) = shadows else { continue };
+                let blocked = |a: &V3| scene.occluded(a, &s.emitter, s.eps);
+                let (Some((grid_e, range_e, zmax_e)), Some(shad)) = (&shadow_grid, shad.as_mut())
+                else {
+                    // No grid from the emitter: every shadow ray on its own.
+                    for (j, a) in pts.iter() {
+                        if blocked(a) {
+                            shadowed(&mut band, *j);
+                        }
+                    }
+                    continue;
                 };
-                if wins {
-                    tbest = t;
-                    best = Some((g, t, ld));
+                // The points' coordinates from the emitter, NaN for one off its grid.
+                let view = |a: &V3| {
+                    let e = rot_cs * (a - s.emitter);
+                    project_ray(&e)
+                        .filter(|qe| contains(range_e, *qe) && e.z <= *zmax_e)
+                        .map_or(([f32::NAN; 2], e), |qe| (qe, e))
+                };
+                let mut tb = EMPTY;
+                for (_, a) in pts.iter() {
+                    let (qe, _) = view(a);
+                    if !qe[0].is_nan() {
+                        grow(&mut tb, qe);
+                    }
+                }
+                let cands = shad.gather(grid_e, &tris, &tb, tag);
+                for (j, a) in pts.iter() {
+                    let (qe, ae) = view(a);
+                    let b = if qe[0].is_nan() {
+                        blocked(a)
+                    } else {
+                        segment_blocked(scene, &tris, cands, qe, a, &ae, s)
+                    };
+                    if b {
+                        shadowed(&mut band, *j);
+                    }
                 }
             }
-        }
-        let hit = best.map(|(g, t, ld)| {
-            let inst = tris.inst[g as usize] as usize;
-            // As `MeshBvh::cast` and `Scene::cast` build it.
-            let n = facing_normal(tris.tri[g as usize], &ld);
-            SceneHit {
-                t,
-                instance: inst,
-                normal: scene.to_scene(inst).rotation * n,
-                local: Point3::from(lo[inst] + ld * t),
-            }
-        });
-        put(band, j, i, hit)
-    });
+        },
+    );
 }
 
-/// [`Scene::occluded`]`(from[i], emitter, eps)` for every pixel `i` with a point (`None`:
-/// false). `rot_sc` orients the emitter's view frame (its z axis should point at the points);
-/// `width` is the image row length the pixels are tiled by.
-pub(crate) fn occluded_frame(
+/// [`Scene::cast`] of ray `d` (scene frame; `dc` in the camera frame) from the camera centre
+/// (`lo[k]`: in instance `k`'s frame), which has projective coordinate `qi`, against its tile's
+/// candidates.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn nearest_hit(
     scene: &Scene,
-    emitter: &V3,
-    rot_sc: &UnitQuaternion<f32>,
-    from: &[Option<V3>],
-    width: usize,
-    eps: f32,
-) -> Vec<bool> {
-    let rot_cs = rot_sc.inverse();
-    // Every point of the segment from a point to the emitter has the point's q.
-    let view = |i: usize| {
-        let e = rot_cs * (from[i]? - emitter);
-        Some((project_ray(&e)?, e.z))
-    };
-    let tris = Tris::new(scene);
-    // Only the points that take the grid need their segments' triangles binned.
-    let (range, zmax) = range_of(from.len(), view);
-    let grid = Grid::build(
-        scene,
-        &tris,
-        emitter,
-        &rot_cs,
-        &range,
-        zmax as f64 * 1.01 + 1e-3,
-    );
-    let mut occ = vec![false; from.len()];
-    let bands = occ.par_chunks_mut((BAND_ROWS * width).max(1));
-    let size = [width, from.len() / width.max(1)];
-    let q_of = |i: usize| view(i).map(|v| v.0);
-    for_tiles(&grid, q_of, size, bands, &tris, |band, j, i, on_grid| {
-        let Some(a) = from[i] else { return };
-        let Some((cands, qi)) = on_grid else {
-            // Too far off the emitter's view axis for the grid.
-            band[j] = scene.occluded(&a, emitter, eps);
-            return;
-        };
-        // As `Scene::occluded` sets the segment up.
-        let Some((o, d, tmax)) = shadow_segment(&a, emitter, eps) else {
-            return;
-        };
-        // The segment's points lie no farther (in the emitter's z) than `a`.
-        let ae = rot_cs * (a - emitter);
-        let za = ae.z;
-        let ue = ae.normalize();
-        let mut cur = u32::MAX;
-        let (mut lo, mut ld) = (V3::zeros(), V3::zeros());
-        for c in cands {
-            if c.zlo > za {
-                break;
-            }
-            if !contains(&c.b, qi) || !c.cone.admits(&ue) {
-                continue;
-            }
-            let (g, inst) = (c.g, c.inst);
-            if inst != cur {
-                cur = inst;
-                let pl = scene.to_local(inst as usize);
-                lo = (pl * Point3::from(o)).coords;
-                ld = pl.rotation * d;
-            }
-            if intersect(tris.tri[g as usize], &lo, &ld).is_some_and(|t| t < tmax) {
-                band[j] = true;
-                return;
+    tris: &Tris,
+    lo: &[V3],
+    cands: &[Cand],
+    qi: [f32; 2],
+    dc: &V3,
+    d: &V3,
+    tmax: f32,
+) -> Option<SceneHit> {
+    let mut best: Option<(u32, f32, V3)> = None;
+    let mut tbest = tmax;
+    let mut cur = u32::MAX;
+    let mut ld = V3::zeros();
+    for c in cands {
+        if c.zlo > tbest {
+            // This and every later candidate lie beyond the nearest hit.
+            break;
+        }
+        if !contains(&c.b, qi) || !c.cone.admits(dc) {
+            continue;
+        }
+        let (g, inst) = (c.g, c.inst);
+        if inst != cur {
+            cur = inst;
+            ld = scene.to_local(inst as usize).rotation * d;
+        }
+        if let Some(t) = intersect(tris.tri[g as usize], &lo[inst as usize], &ld) {
+            // The nearest hit below tmax; an equal t goes to the lower number, so to the lower
+            // instance (as `Scene::cast`) and within it the lower slot.
+            let wins = match best {
+                None => t < tmax,
+                Some((gb, tb, _)) => t < tb || (t == tb && g < gb),
+            };
+            if wins {
+                tbest = t;
+                best = Some((g, t, ld));
             }
         }
-    });
-    occ
+    }
+    best.map(|(g, t, ld)| {
+        let inst = tris.inst[g as usize] as usize;
+        // As `MeshBvh::cast` and `Scene::cast` build it.
+        let n = facing_normal(tris.tri[g as usize], &ld);
+        SceneHit {
+            t,
+            instance: inst,
+            normal: scene.to_scene(inst).rotation * n,
+            local: Point3::from(lo[inst] + ld * t),
+        }
+    })
+}
+
+/// [`Scene::occluded`]`(a, emitter, eps)` against its tile's candidates from the emitter's grid;
+/// `ae` is `a` in the emitter's view frame and `qe` its projective coordinate.
+#[inline]
+fn segment_blocked(
+    scene: &Scene,
+    tris: &Tris,
+    cands: &[Cand],
+    qe: [f32; 2],
+    a: &V3,
+    ae: &V3,
+    s: &ShadowRays,
+) -> bool {
+    // As `Scene::occluded` sets the segment up.
+    let Some((o, d, tmax)) = shadow_segment(a, &s.emitter, s.eps) else {
+        return false;
+    };
+    // The segment's points lie no farther (in the emitter's z) than `a`.
+    let za = ae.z;
+    let ue = ae.normalize();
+    let mut cur = u32::MAX;
+    let (mut lo, mut ld) = (V3::zeros(), V3::zeros());
+    for c in cands {
+        if c.zlo > za {
+            break;
+        }
+        if !contains(&c.b, qe) || !c.cone.admits(&ue) {
+            continue;
+        }
+        let (g, inst) = (c.g, c.inst);
+        if inst != cur {
+            cur = inst;
+            let pl = scene.to_local(inst as usize);
+            lo = (pl * Point3::from(o)).coords;
+            ld = pl.rotation * d;
+        }
+        if intersect(tris.tri[g as usize], &lo, &ld).is_some_and(|t| t < tmax) {
+            return true;
+        }
+    }
+    false
 }
 
 #[cfg(test)]
@@ -678,28 +765,36 @@ mod tests {
     use programs::mesh::TriMesh;
     use std::sync::Arc;
 
-    /// [`cast_frame`]'s hits, gathered into one frame.
+    /// [`cast_frame`]'s hits, gathered into one frame, and with `shadows`, whether the shadow
+    /// ray from each hit point is blocked.
     fn cast_frame_vec(
         scene: &Scene,
-        origin: &V3,
-        rot_sc: &UnitQuaternion<f32>,
+        t_sc: &Isometry3<f32>,
         rays: &[V3],
         width: usize,
         tmax: f32,
-    ) -> Vec<Option<SceneHit>> {
+        shadows: Option<&ShadowRays>,
+    ) -> (Vec<Option<SceneHit>>, Vec<bool>) {
         let mut hits = vec![None; rays.len()];
-        let bands = hits.par_chunks_mut(BAND_ROWS * width);
-        let t_sc = Isometry3::from_parts((*origin).into(), *rot_sc);
-        cast_frame(scene, &t_sc, rays, width, tmax, bands, |band, j, _, hit| {
-            band[j] = hit
-        });
-        hits
+        let mut blocked = vec![false; rays.len()];
+        let band = BAND_ROWS * width;
+        let bands = (hits.par_chunks_mut(band), blocked.par_chunks_mut(band)).into_par_iter();
+        let put =
+            |(h, _): &mut (&mut [Option<SceneHit>], &mut [bool]), j, i, hit: Option<SceneHit>| {
+                h[j] = hit;
+                hit.map(|hit| t_sc.translation.vector + (t_sc.rotation * rays[i]) * hit.t)
+            };
+        let shadowed = |(_, b): &mut (&mut [Option<SceneHit>], &mut [bool]), j| b[j] = true;
+        cast_frame(
+            scene, t_sc, rays, width, tmax, shadows, bands, put, shadowed,
+        );
+        (hits, blocked)
     }
 
-    /// Per pixel, [`cast_frame`] against [`Scene::cast`] and [`occluded_frame`] against
-    /// [`Scene::occluded`] (from every hit point, to an emitter at camera-frame
-    /// `(baseline, 0, 0)`): `(pixels, hits, hits that differ, shadow rays, occluded, shadow
-    /// results that differ)`. A hit differs when its instance or `t` does (bit for bit); an equal
+    /// Per pixel, [`cast_frame`]'s hits against [`Scene::cast`] and its shadow rays (from every
+    /// hit point, to an emitter at camera-frame `(baseline, 0, 0)`, its grid over `depths`)
+    /// against [`Scene::occluded`]: `(pixels, hits, hits that differ, shadow rays, occluded,
+    /// shadow results that differ)`. A hit differs when its instance or `t` does (bit for bit); an equal
     /// `t` on another triangle (a ray through a shared edge) is allowed to carry that
     /// triangle's normal.
     fn compare(
@@ -709,10 +804,17 @@ mod tests {
         width: usize,
         tmax: f32,
         baseline: f32,
+        depths: [f32; 2],
     ) -> [usize; 6] {
         let origin = t_sc.translation.vector;
         let rot = t_sc.rotation;
-        let got = cast_frame_vec(scene, &origin, &rot, rays, width, tmax);
+        let emitter = (t_sc * Point3::new(baseline, 0.0, 0.0)).coords;
+        let shadows = ShadowRays {
+            emitter,
+            eps: 1e-4,
+            depths,
+        };
+        let (got, blocked) = cast_frame_vec(scene, t_sc, rays, width, tmax, Some(&shadows));
         let want: Vec<_> = rays
             .par_iter()
             .map(|dc| scene.cast(&origin, &(rot * dc), tmax))
@@ -741,20 +843,25 @@ mod tests {
                 }
             }
         }
-        let emitter = (t_sc * Point3::new(baseline, 0.0, 0.0)).coords;
-        let from: Vec<Option<V3>> = want
-            .iter()
-            .zip(rays)
-            .map(|(h, dc)| h.map(|h| origin + (rot * dc) * h.t))
-            .collect();
-        let got = occluded_frame(scene, &emitter, &rot, &from, width, 1e-4);
-        let want: Vec<bool> = from
+        // The shadow rays start where `cast_frame_vec`'s `put` says: at the frame cast's hits.
+        let want: Vec<bool> = got
             .par_iter()
-            .map(|p| p.is_some_and(|p| scene.occluded(&p, &emitter, 1e-4)))
+            .zip(rays)
+            .map(|(h, dc)| {
+                h.is_some_and(|h| scene.occluded(&(origin + (rot * dc) * h.t), &emitter, 1e-4))
+            })
             .collect();
-        let shadow_diff = got.iter().zip(&want).filter(|(g, w)| g != w).count();
+        let shadow_diff = blocked.iter().zip(&want).filter(|(g, w)| g != w).count();
         let occluded = want.iter().filter(|&&o| o).count();
-        [rays.len(), hits, hit_diff, hits, occluded, shadow_diff]
+        let shadow_rays = got.iter().flatten().count();
+        [
+            rays.len(),
+            hits,
+            hit_diff,
+            shadow_rays,
+            occluded,
+            shadow_diff,
+        ]
     }
 
     #[test]
@@ -778,7 +885,7 @@ mod tests {
         let mut total = [0usize; 6];
         for (eye, target) in views {
             let t = Isometry3::face_towards(&eye, &target, &Vector3::new(-1.0, 0.0, 0.0));
-            let c = compare(&scene, &t.cast(), &rays, w as usize, 3.0, 0.12);
+            let c = compare(&scene, &t.cast(), &rays, w as usize, 3.0, 0.12, [0.3, 2.0]);
             eprintln!("view {eye}: [pixels, hits, differ, shadow rays, occluded, differ] {c:?}");
             for (t, c) in total.iter_mut().zip(c) {
                 *t += c;
@@ -853,21 +960,22 @@ mod tests {
             Vector3::new(0.02, 0.01, -0.03),
             Vector3::new(0.1, -0.2, 0.05),
         );
-        let [pixels, hits, hit_diff, _, occluded, shadow_diff] =
-            compare(&scene, &t_sc.cast(), &rays, w, 10.0, 0.12);
-        // Every ray is inside the room: all hit.
-        assert_eq!(hits, pixels);
-        assert!(occluded > 50, "{occluded}");
-        assert_eq!((hit_diff, shadow_diff), (0, 0));
+        // The emitter's grid over depths that leave some points nearer and some farther (their
+        // shadow rays are cast on their own), and none: at 1 cm the frustum's corners are too
+        // far off the emitter's axis for its grid.
+        let (field, emitter_c) = ([-0.9, -0.7, 0.9, 0.7], V3::new(0.12, 0.0, 0.0));
+        assert!(emitter_range(&field, [0.4, 1.2], &emitter_c).is_some());
+        assert!(emitter_range(&field, [0.01, 10.0], &emitter_c).is_none());
+        for depths in [[0.4, 1.2], [0.01, 10.0]] {
+            let [pixels, hits, hit_diff, _, occluded, shadow_diff] =
+                compare(&scene, &t_sc.cast(), &rays, w, 10.0, 0.12, depths);
+            // Every ray is inside the room: all hit.
+            assert_eq!(hits, pixels);
+            assert!(occluded > 50, "{occluded}");
+            assert_eq!((hit_diff, shadow_diff), (0, 0), "depths {depths:?}");
+        }
         // Both sides of the quad near the camera and the cube are seen.
-        let got = cast_frame_vec(
-            &scene,
-            &t_sc.cast::<f32>().translation.vector,
-            &t_sc.cast::<f32>().rotation,
-            &rays,
-            w,
-            10.0,
-        );
+        let (got, _) = cast_frame_vec(&scene, &t_sc.cast(), &rays, w, 10.0, None);
         for i in 0..3 {
             let n = got.iter().flatten().filter(|h| h.instance == i).count();
             assert!(n > 20, "instance {i}: {n} pixels");

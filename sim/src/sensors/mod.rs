@@ -266,13 +266,10 @@ pub fn render_with_rays(
     let mut true_depth = vec![0f32; n];
     let mut intensity = vec![0u8; n];
     let mut labels = vec![0u16; n];
-    // The scene point of every pixel that still needs its shadow ray.
-    // `None` is not all-zero bytes: filled in parallel, as the threads that write it will.
-    let mut shadow_from: Vec<Option<V3>> = Vec::with_capacity(n);
-    shadow_from.par_extend(rayon::iter::repeat_n(None, n));
-    // Pass 1: what every pixel's ray hits, the whole frame at once, shaded as it is found;
-    // the sensor model's cheap validity tests and its depth noise too. Every buffer is written
-    // in place, band by band, by the thread that casts the band.
+    // What every pixel's ray hits, the whole frame at once, shaded as it is found, with the
+    // sensor model's cheap validity tests and its depth noise; then the shadow rays to the
+    // emitter of the pixels that pass (a shadowed pixel has no measurement). Every buffer is
+    // written in place, band by band, by the thread that casts the band.
     let band = (frame_cast::BAND_ROWS * w).max(1);
     let bands = (
         points.par_chunks_mut(band),
@@ -281,17 +278,34 @@ pub fn render_with_rays(
         true_depth.par_chunks_mut(band),
         intensity.par_chunks_mut(band),
         labels.par_chunks_mut(band),
-        shadow_from.par_chunks_mut(band),
     )
         .into_par_iter();
+    let shadows = match model {
+        Model::Ideal => None,
+        Model::StructuredLight(StructuredLight {
+            min_range,
+            max_range,
+            ..
+        })
+        | Model::Realsense(Realsense {
+            min_range,
+            max_range,
+            ..
+        }) => (baseline != 0.0).then_some(frame_cast::ShadowRays {
+            emitter: cam.emitter,
+            eps: 1e-4,
+            depths: [*min_range as f32, *max_range as f32],
+        }),
+    };
     frame_cast::cast_frame(
         scene,
         &t_sc,
         rays,
         w,
         cam.tmax,
+        shadows.as_ref(),
         bands,
-        |(p, nr, z, zt, it, lb, sf), j, i, hit| {
+        |(p, nr, z, zt, it, lb), j, i, hit| {
             let (mut px, shadow) = cam.pixel(&rays[i], hit.as_ref());
             match (cam.model, shadow) {
                 (Model::Ideal, _) => {}
@@ -305,28 +319,14 @@ pub fn render_with_rays(
             zt[j] = px.z_true;
             it[j] = px.intensity;
             lb[j] = px.label;
-            sf[j] = shadow;
+            shadow
+        },
+        |(p, nr, z, ..), j| {
+            p[j] = [f32::NAN; 3];
+            nr[j] = [f32::NAN; 3];
+            z[j] = f32::NAN;
         },
     );
-    // Pass 2: shadow rays to the emitter, the whole frame at once; a shadowed pixel has no
-    // measurement.
-    if baseline != 0.0 {
-        let occluded =
-            frame_cast::occluded_frame(scene, &cam.emitter, &cam.rot_sc, &shadow_from, w, 1e-4);
-        (
-            points.par_iter_mut(),
-            normals.par_iter_mut(),
-            depth.par_iter_mut(),
-            occluded.par_iter(),
-        )
-            .into_par_iter()
-            .filter(|(_, _, _, &o)| o)
-            .for_each(|(p, nr, z, _)| {
-                *p = [f32::NAN; 3];
-                *nr = [f32::NAN; 3];
-                *z = f32::NAN;
-            });
-    }
     if let Model::Realsense(r) = model {
         // Edge holes: drop pixels next to a depth jump (on both sides).
         let zt = &true_depth;
