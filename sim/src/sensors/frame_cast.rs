@@ -567,6 +567,15 @@ pub(crate) fn cast_frame<B: Send>(
         );
         Some((grid_e, range_e, zmax_e))
     });
+    // A shadow point's coordinate from the emitter (NaN for one off its grid, or without a
+    // grid) and the point in the emitter's view frame.
+    let view_e = |a: &V3| {
+        let e = shadows.map_or(V3::zeros(), |s| rot_cs * (a - s.emitter));
+        let on_grid = shadow_grid.as_ref().and_then(|(_, range_e, zmax_e)| {
+            project_ray(&e).filter(|qe| contains(range_e, *qe) && e.z <= *zmax_e)
+        });
+        (on_grid.unwrap_or([f32::NAN; 2]), e)
+    };
     let height = rays.len() / width;
     let tiles_x = width.div_ceil(TILE);
     bands.enumerate().for_each_init(
@@ -609,43 +618,34 @@ pub(crate) fn cast_frame<B: Send>(
                             nearest_hit(scene, &tris, &lo, cands, q[j], &rays[i], &d, tmax)
                         };
                         if let Some(a) = put(&mut band, j, i, hit) {
-                            pts.push((j, a));
+                            let (qe, ae) = view_e(&a);
+                            pts.push((j, a, qe, ae));
                         }
                     }
                 }
                 let Some(s) = shadows else { continue };
                 let blocked = |a: &V3| scene.occluded(a, &s.emitter, s.eps);
-                let (Some((grid_e, range_e, zmax_e)), Some(shad)) = (&shadow_grid, shad.as_mut())
-                else {
+                let (Some((grid_e, ..)), Some(shad)) = (&shadow_grid, shad.as_mut()) else {
                     // No grid from the emitter: every shadow ray on its own.
-                    for (j, a) in pts.iter() {
+                    for (j, a, ..) in pts.iter() {
                         if blocked(a) {
                             shadowed(&mut band, *j);
                         }
                     }
                     continue;
                 };
-                // The points' coordinates from the emitter, NaN for one off its grid.
-                let view = |a: &V3| {
-                    let e = rot_cs * (a - s.emitter);
-                    project_ray(&e)
-                        .filter(|qe| contains(range_e, *qe) && e.z <= *zmax_e)
-                        .map_or(([f32::NAN; 2], e), |qe| (qe, e))
-                };
                 let mut tb = EMPTY;
-                for (_, a) in pts.iter() {
-                    let (qe, _) = view(a);
+                for (_, _, qe, _) in pts.iter() {
                     if !qe[0].is_nan() {
-                        grow(&mut tb, qe);
+                        grow(&mut tb, *qe);
                     }
                 }
                 let cands = shad.gather(grid_e, &tris, &tb, tag);
-                for (j, a) in pts.iter() {
-                    let (qe, ae) = view(a);
+                for (j, a, qe, ae) in pts.iter() {
                     let b = if qe[0].is_nan() {
                         blocked(a)
                     } else {
-                        segment_blocked(scene, &tris, cands, qe, a, &ae, s)
+                        segment_blocked(scene, &tris, cands, *qe, a, ae, s)
                     };
                     if b {
                         shadowed(&mut band, *j);
