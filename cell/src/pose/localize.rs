@@ -11,6 +11,7 @@ use super::icp::{
 };
 use super::mesh::Mesh;
 use super::normals::estimate_normals;
+use super::planar::PlanarPart;
 use super::ppf::{self, PpfModel};
 use super::sample::{sample_surface_spacing, SampleError};
 use super::verify::{accept, decide, score_with_depth, Score, Thresholds, Verdict};
@@ -200,6 +201,9 @@ pub struct Part {
     /// The model thinned to about 1/40 of its diagonal, for the wide coarse ICP stage that
     /// pulls a far initial pose (beyond the first layer) into the basin of the part's layers.
     coarse: Model,
+    /// For a near-planar part, its two large faces: global registration matches their
+    /// silhouettes with the scene's planar patches instead of voting with point pairs.
+    planar: Option<PlanarPart>,
 }
 
 impl Part {
@@ -237,6 +241,7 @@ impl Part {
         ))?;
         Ok(Part {
             name: name.to_string(),
+            planar: PlanarPart::from_model(&model),
             model,
             feature_model,
             symmetries,
@@ -511,7 +516,9 @@ fn conclude(
 
 /// Pose hypotheses from global registration (no initial pose), best first.
 ///
-/// PPF: the vote clusters are pre-scored on the feature clouds (fitness within two voxels,
+/// A near-planar part ([`PlanarPart`]) takes its face silhouettes' matches with the scene's
+/// planar patches, best overlap first, when there is any; otherwise, and for every other part,
+/// the part's global method runs. PPF: the vote clusters are pre-scored on the feature clouds (fitness within two voxels,
 /// free space against the measured depth) and the best `hypotheses` are returned; FPFH: the
 /// RANSAC hypotheses as they come.
 pub fn global_hypotheses(
@@ -522,6 +529,17 @@ pub fn global_hypotheses(
         return Err(LocalizeError::EmptyScene);
     }
     let g = &part.config.global;
+    if let Some(planar) = &part.planar {
+        let viewpoint = nalgebra::Vector3::from(scene.view.viewpoint());
+        let found = planar.hypotheses(&scene.target, &viewpoint);
+        if !found.is_empty() {
+            return Ok(found
+                .into_iter()
+                .take(g.hypotheses.max(1))
+                .map(|m| m.t_scene_model)
+                .collect());
+        }
+    }
     let Some(ppf_model) = part.ppf_model() else {
         let mut c = filter::voxel_downsample(&scene.cloud, g.voxel);
         estimate_normals(&mut c, 12, scene.view.viewpoint());

@@ -19,6 +19,7 @@ pub mod localize;
 pub mod mesh;
 pub mod metrics;
 pub mod normals;
+pub mod planar;
 pub mod ppf;
 pub mod sample;
 pub mod synth;
