@@ -112,6 +112,10 @@ open("door_edge_spray.toml", "w").write(door_edge())
 # box: 0.30 x 0.24 x 0.18, 20 mm chamfer on the +x/+z edge: the flat top runs to x = 0.13
 open("box_spray.toml", "w").write(
     program("box_spray", "box", 0.18, [-0.10, 0.09], [-0.06, 0.0, 0.06], 0.1))
-# plate: 0.40 x 0.30 x 0.008
+# plate: 0.40 x 0.30 x 0.008, on the cart next to its push handle (the part's -y side, at
+# nominal yaw). The lines run over the +y half. With lines at y = -0.09 the wrist or the gun
+# touched the cart at 5 of 12 placements at the spread's extremes, and at seed 3's (turned
+# 10.6°). These keep >= 19 mm from everything over the whole [sim] placement spread (±30 mm,
+# ±0.3 rad; checked with `cell check` on a 5 x 3 x 3 grid).
 open("plate_spray.toml", "w").write(
-    program("plate_spray", "plate", 0.008, [-0.14, 0.14], [-0.09, 0.0, 0.09], 0.1))
+    program("plate_spray", "plate", 0.008, [-0.14, 0.14], [0.02, 0.06, 0.10], 0.1))
