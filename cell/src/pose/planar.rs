@@ -31,24 +31,53 @@ pub const MIN_OVERLAP: f64 = 0.5;
 /// The two large faces of a near-planar part, each as a 2-D silhouette in its own plane.
 #[derive(Clone, Debug)]
 pub struct PlanarPart {
-    faces: Vec<Face>,
+    faces: Vec<Flat>,
     /// Occupancy grid cell (m).
     cell: f64,
     /// The model's sample spacing (m), for the patches' neighbourhoods.
     spacing: f64,
 }
 
+/// A flat region in its own frame: outward normal `n` (toward the sensor, for a scene patch),
+/// in-plane axes `a` and `b = n × a`, and centroid `c`, all in its cloud's frame (part or scene);
+/// its points in `(a, b)` about `c`. A part's face and a scene's patch alike.
 #[derive(Clone, Debug)]
-struct Face {
-    /// Outward normal, in-plane axes (`a`, `b = n × a`) and centroid of the face's samples, part
-    /// frame.
+struct Flat {
     n: V,
     a: V,
     b: V,
     c: V,
-    /// The face's samples in `(a, b)` about `c`, thinned to one per half cell.
     pts: Vec<[f64; 2]>,
+    /// Radius of gyration of `pts` (m).
     gyration: f64,
+}
+
+impl Flat {
+    /// The region of `points` with normal `n` and first axis `a` (unit, orthogonal), its
+    /// points thinned to one per `h × h` square when `thin_to` is `Some(h)`.
+    fn new(n: V, a: V, points: &[V], thin_to: Option<f64>) -> Flat {
+        let c = points.iter().sum::<V>() / points.len().max(1) as f64;
+        let b = n.cross(&a);
+        let mut pts: Vec<[f64; 2]> = points
+            .iter()
+            .map(|p| [(p - c).dot(&a), (p - c).dot(&b)])
+            .collect();
+        if let Some(h) = thin_to {
+            let mut seen = std::collections::HashSet::new();
+            pts.retain(|p| seen.insert(((p[0] / h).floor() as i64, (p[1] / h).floor() as i64)));
+        }
+        let gyration = (pts.iter().map(|p| p[0] * p[0] + p[1] * p[1]).sum::<f64>()
+            / pts.len().max(1) as f64)
+            .sqrt();
+        Flat {
+            n,
+            a,
+            b,
+            c,
+            pts,
+            gyration,
+        }
+    }
 }
 
 /// A pose hypothesis: `T_scene_model` and the overlap of its silhouette with the patch.
@@ -75,18 +104,6 @@ fn principal(pts: impl Iterator<Item = V> + Clone) -> (V, [f64; 3], Matrix3<f64>
     order.sort_by(|&i, &j| e.eigenvalues[i].total_cmp(&e.eigenvalues[j]));
     let axes = Matrix3::from_columns(&order.map(|k| e.eigenvectors.column(k).into_owned()));
     (c, order.map(|k| e.eigenvalues[k]), axes)
-}
-
-/// Keeps one point per `h × h` square.
-fn thin(pts: Vec<[f64; 2]>, h: f64) -> Vec<[f64; 2]> {
-    let mut seen = std::collections::HashSet::new();
-    pts.into_iter()
-        .filter(|p| seen.insert(((p[0] / h).floor() as i64, (p[1] / h).floor() as i64)))
-        .collect()
-}
-
-fn gyration(pts: &[[f64; 2]]) -> f64 {
-    (pts.iter().map(|p| p[0] * p[0] + p[1] * p[1]).sum::<f64>() / pts.len().max(1) as f64).sqrt()
 }
 
 impl PlanarPart {
@@ -133,26 +150,8 @@ impl PlanarPart {
                     })
                     .map(|(p, _)| v3(p))
                     .collect();
-                if on_face.len() < 50 {
-                    return None;
-                }
-                let c = on_face.iter().sum::<V>() / on_face.len() as f64;
-                let b = nf.cross(&a);
-                let pts = thin(
-                    on_face
-                        .iter()
-                        .map(|p| [(p - c).dot(&a), (p - c).dot(&b)])
-                        .collect(),
-                    0.5 * cell,
-                );
-                Some(Face {
-                    n: nf,
-                    a,
-                    b,
-                    c,
-                    gyration: gyration(&pts),
-                    pts,
-                })
+                // The face's samples in its plane, thinned to one per half cell.
+                (on_face.len() >= 50).then(|| Flat::new(nf, a, &on_face, Some(0.5 * cell)))
             })
             .collect::<Vec<_>>();
         (!faces.is_empty()).then_some(PlanarPart {
@@ -180,7 +179,7 @@ impl PlanarPart {
     }
 
     /// The best two in-plane placements of `face` on `patch`.
-    fn match_face(&self, face: &Face, patch: &Patch) -> Vec<PlanarMatch> {
+    fn match_face(&self, face: &Flat, patch: &Flat) -> Vec<PlanarMatch> {
         let grid = Overlap::new(patch, face, self.cell);
         let mut stamp = vec![0u32; grid.occupied.len()];
         let mut tag = 0u32;
@@ -250,7 +249,7 @@ impl PlanarPart {
 
 /// `T_scene_model` putting `face` on `patch`, turned by `theta` in the plane and its centroid
 /// offset by `(du, dv)` from the patch's (patch axes).
-fn pose(face: &Face, patch: &Patch, [theta, du, dv]: [f64; 3]) -> Isometry3<f64> {
+fn pose(face: &Flat, patch: &Flat, [theta, du, dv]: [f64; 3]) -> Isometry3<f64> {
     let (s, c) = theta.sin_cos();
     let a = patch.a * c + patch.b * s;
     let b = -patch.a * s + patch.b * c;
@@ -262,19 +261,8 @@ fn pose(face: &Face, patch: &Patch, [theta, du, dv]: [f64; 3]) -> Isometry3<f64>
     Isometry3::from_parts(Translation3::from(t), rot)
 }
 
-/// A smooth planar region of the scene: fitted plane (normal `n` toward the sensor, in-plane
-/// axes `a`, `b = n × a`, centroid `c`) and its points in `(a, b)` about `c`.
-struct Patch {
-    n: V,
-    a: V,
-    b: V,
-    c: V,
-    pts: Vec<[f64; 2]>,
-    gyration: f64,
-}
-
 /// The scene's smooth planar patches of at least 100 points, fitted within 2 mm rms.
-fn patches(target: &Target, spacing: f64, viewpoint: &V) -> Vec<Patch> {
+fn patches(target: &Target, spacing: f64, viewpoint: &V) -> Vec<Flat> {
     let Some(normals) = target.normals.as_ref() else {
         return Vec::new();
     };
@@ -319,23 +307,8 @@ fn patches(target: &Target, spacing: f64, viewpoint: &V) -> Vec<Patch> {
         if n.dot(&(viewpoint - c)) < 0.0 {
             n = -n;
         }
-        let a = axes.column(2).into_owned();
-        let b = n.cross(&a);
-        let p2: Vec<[f64; 2]> = members
-            .iter()
-            .map(|&i| {
-                let d = v3(&pts[i]) - c;
-                [d.dot(&a), d.dot(&b)]
-            })
-            .collect();
-        out.push(Patch {
-            n,
-            a,
-            b,
-            c,
-            gyration: gyration(&p2),
-            pts: p2,
-        });
+        let members: Vec<V> = members.iter().map(|&i| v3(&pts[i])).collect();
+        out.push(Flat::new(n, axes.column(2).into_owned(), &members, None));
     }
     out
 }
@@ -350,7 +323,7 @@ struct Overlap {
 }
 
 impl Overlap {
-    fn new(patch: &Patch, face: &Face, cell: f64) -> Overlap {
+    fn new(patch: &Flat, face: &Flat, cell: f64) -> Overlap {
         let reach = |pts: &[[f64; 2]]| {
             pts.iter()
                 .map(|p| p[0].abs().max(p[1].abs()))
