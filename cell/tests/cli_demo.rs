@@ -7,7 +7,7 @@ use serde_json::Value;
 use support::{run, scratch};
 
 #[test]
-#[ignore = "bars not met yet (2026-12-17 14:15 UTC, seed 3, test profile): calibration 0.014 mm / 0.004 deg and the box (0.037 mm / 0.009 deg, path 0.36 mm) meet them; the plate refines to 0.2 mm / 0.02-0.15 deg from its true pose with the capture's normals, but its global registration in the demo ends at fitness 0.58 (limit 0.6); the door scores fitness 0.52; run with --ignored"]
+#[ignore = "bars not met yet (2026-12-17 18:30 UTC, seed 3, test profile): calibration 0.014 mm / 0.004 deg, the box (0.037 mm / 0.009 deg, path 0.25 mm) and the plate (0.17 mm / 0.014 deg, path 0.25 mm) meet them; the door is not found (fitness 0.52 < 0.6): at its 4.9 mm voxels the 2 mm point-to-point inlier test explains about half of a correct pose, and ICP slides it along its length, whose near edge is out of view; run with --ignored"]
 fn demo_meets_every_bar_and_writes_its_artifacts() {
     let out = scratch("cli_demo", "out");
     let _ = std::fs::remove_dir_all(&out);
