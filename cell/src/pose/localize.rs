@@ -518,9 +518,9 @@ fn conclude(
 ///
 /// A near-planar part ([`PlanarPart`]) takes its face silhouettes' matches with the scene's
 /// planar patches, best overlap first, when there is any; otherwise, and for every other part,
-/// the part's global method runs. PPF: the vote clusters are pre-scored on the feature clouds (fitness within two voxels,
-/// free space against the measured depth) and the best `hypotheses` are returned; FPFH: the
-/// RANSAC hypotheses as they come.
+/// the part's global method runs. PPF: the vote clusters are pre-scored on the feature clouds
+/// (fitness within two voxels, free space against the measured depth) and the best `hypotheses`
+/// are returned; FPFH: the RANSAC hypotheses as they come.
 pub fn global_hypotheses(
     part: &Part,
     scene: &PreparedScene,
