@@ -14,6 +14,7 @@
 //! and whose in-plane error is about a grid cell and a degree, well inside the first ICP layer.
 
 use super::icp::{Model, Target};
+use super::normals::covariance;
 use nalgebra::{
     Isometry3, Matrix3, Rotation3, SymmetricEigen, Translation3, UnitQuaternion, Vector3,
 };
@@ -91,14 +92,9 @@ fn v3(p: &[f32; 3]) -> V {
     V::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
-/// Centroid and principal axes (eigenvalues ascending, axes as columns) of `pts`.
-fn principal(pts: impl Iterator<Item = V> + Clone) -> (V, [f64; 3], Matrix3<f64>) {
-    let n = pts.clone().count().max(1) as f64;
-    let c = pts.clone().sum::<V>() / n;
-    let cov = pts.fold(Matrix3::zeros(), |m, p| {
-        let d = p - c;
-        m + d * d.transpose()
-    }) / n;
+/// Centroid and principal axes (eigenvalues ascending, axes as columns) of the points at `idx`.
+fn principal(points: &[[f32; 3]], idx: impl Iterator<Item = usize>) -> (V, [f64; 3], Matrix3<f64>) {
+    let (cov, c, _) = covariance(points, idx);
     let e = SymmetricEigen::new(cov);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&i, &j| e.eigenvalues[i].total_cmp(&e.eigenvalues[j]));
@@ -113,7 +109,7 @@ impl PlanarPart {
         if model.points.len() < 100 || model.normals.len() != model.points.len() {
             return None;
         }
-        let (c0, _, axes) = principal(model.points.iter().map(v3));
+        let (c0, _, axes) = principal(&model.points, 0..model.points.len());
         let (n, a) = (axes.column(0).into_owned(), axes.column(2).into_owned());
         let extent = |axis: &V| {
             let (lo, hi) = model
@@ -299,7 +295,7 @@ fn patches(target: &Target, spacing: f64, viewpoint: &V) -> Vec<Flat> {
         if members.len() < 100 {
             continue;
         }
-        let (c, eig, axes) = principal(members.iter().map(|&i| v3(&pts[i])));
+        let (c, eig, axes) = principal(pts, members.iter().copied());
         if eig[0].max(0.0).sqrt() > 0.002 {
             continue;
         }
