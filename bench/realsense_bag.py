@@ -1,13 +1,17 @@
 #!/usr/bin/env python3
 """Writes a short RealSense .bag with librealsense's own recorder (pyrealsense2 software_device),
-of a known synthetic scene: a fronto-parallel plane at 0.7 m with a 0.1 m tall box
-(top face at 0.6 m) covering the centre of the image. Depth z16 and colour rgb8 share one
-pinhole model (no distortion, identity extrinsics), so aligned depth equals raw depth.
+of a known synthetic scene: a fronto-parallel plane at 0.7 m with a box covering the centre of
+the image. Depth z16 and colour rgb8 share one pinhole model (no distortion, identity
+extrinsics), so aligned depth equals raw depth. Frame i's box top is at 0.600 + 0.002 i m and its
+box colour is (20, 180 + 10 i, 40), so a reader can tell which depth frame was paired with which
+colour frame. Frames are written 1/30 s apart, as a camera would deliver them: librealsense's
+playback replays the recorded arrival times.
 
 Usage: python3 bench/realsense_bag.py OUT.bag   (needs pyrealsense2, see scripts/realsense-sdk)
 The Rust test drivers/tests/sensor_realsense.rs checks the playback against these constants.
 """
 import sys
+import time
 
 import numpy as np
 import pyrealsense2 as rs
@@ -16,24 +20,25 @@ W, H = 64, 48
 FX, FY, PPX, PPY = 60.0, 61.0, 31.5, 23.5
 DEPTH_UNITS = 0.001
 PLANE_Z, BOX_Z = 0.7, 0.6
+BOX_Z_STEP = 0.002  # per frame
 BOX = (16, 48, 12, 36)  # columns [16, 48), rows [12, 36)
 FRAMES = 5
 SERIAL = "RS-SYNTH-0001"
 
 
-def depth_image():
+def depth_image(i):
     z = np.full((H, W), int(round(PLANE_Z / DEPTH_UNITS)), np.uint16)
     c0, c1, r0, r1 = BOX
-    z[r0:r1, c0:c1] = int(round(BOX_Z / DEPTH_UNITS))
+    z[r0:r1, c0:c1] = int(round((BOX_Z + BOX_Z_STEP * i) / DEPTH_UNITS))
     z[0, 0] = 0  # one hole: must come back as NaN
     return z
 
 
-def color_image():
+def color_image(i):
     img = np.zeros((H, W, 3), np.uint8)
     img[..., 0] = 200
     c0, c1, r0, r1 = BOX
-    img[r0:r1, c0:c1] = (20, 180, 40)
+    img[r0:r1, c0:c1] = (20, 180 + 10 * i, 40)
     return img
 
 
@@ -76,8 +81,9 @@ def main(path):
     ds.start(sync)
     cs.start(sync)
 
-    depth, color = depth_image(), color_image()
     for i in range(FRAMES):
+        time.sleep(1.0 / 30.0)
+        depth, color = depth_image(i), color_image(i)
         t = 1000.0 + i * 1000.0 / 30.0
         for sensor, profile, data, bpp in (
             (ds, depth_profile, depth, 2),

@@ -1,12 +1,13 @@
 //! Plays back a `.bag` that librealsense itself wrote (bench/realsense_bag.py, pyrealsense2
 //! software_device + recorder) through the RealSense backend and checks it against the scene the
-//! script drew: plane at 0.7 m, box top at 0.6 m over columns 16..48, rows 12..36, a hole at
-//! (0, 0), 64×48 pixels, fx 60, fy 61, ppx 31.5, ppy 23.5, 5 frames.
+//! script drew: plane at 0.7 m, box over columns 16..48, rows 12..36 with its top at
+//! 0.600 + 0.002 i m and colour (20, 180 + 10 i, 40) in frame i, a hole at (0, 0), 64×48 pixels,
+//! fx 60, fy 61, ppx 31.5, ppy 23.5, 5 frames written 1/30 s apart.
 #![cfg(feature = "realsense")]
 
 use cell_types::cell::{Mount, Sensor as SensorDesc, SensorKind};
 use drivers::sensor::realsense::{RealSenseOptions, RealSenseSensor, RealSenseSource};
-use drivers::sensor::{from_description, DescriptionError, Sensor, SensorError};
+use drivers::sensor::{from_description, DescriptionError, Frame, Sensor, SensorError};
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -37,6 +38,20 @@ fn in_box(c: usize, r: usize) -> bool {
     (16..48).contains(&c) && (12..36).contains(&r)
 }
 
+/// Which recorded frame the colour image is, read from the box's green channel.
+fn colour_index(frame: &Frame) -> usize {
+    let g = frame.image.data[(24 * W + 32) * 3 + 1] as usize;
+    assert!(
+        g >= 180 && (g - 180) % 10 == 0 && (g - 180) / 10 < 5,
+        "box green {g}"
+    );
+    (g - 180) / 10
+}
+
+fn box_top(i: usize) -> f64 {
+    0.6 + 0.002 * i as f64
+}
+
 #[tokio::test]
 async fn playback_matches_the_recorded_scene() {
     let mut sensor = open();
@@ -51,6 +66,7 @@ async fn playback_matches_the_recorded_scene() {
     frame.check().unwrap();
     assert_eq!((frame.cloud.width, frame.cloud.height), (W, H));
     assert_eq!(frame.camera_frame, "camera");
+    let i = colour_index(&frame);
     let mut checked = 0;
     for r in 0..H {
         for c in 0..W {
@@ -59,7 +75,7 @@ async fn playback_matches_the_recorded_scene() {
                 assert!(p.iter().all(|v| v.is_nan()), "hole must be NaN, got {p:?}");
                 continue;
             }
-            let z = if in_box(c, r) { 0.6 } else { 0.7 };
+            let z = if in_box(c, r) { box_top(i) } else { 0.7 };
             // exact up to z16 quantisation (1 mm units, values are whole mm) and f32
             assert!((p[2] as f64 - z).abs() < 1e-5, "z at ({c},{r}) = {}", p[2]);
             let x = (c as f64 - PPX) / FX * z;
@@ -76,7 +92,7 @@ async fn playback_matches_the_recorded_scene() {
             );
             let rgb = &frame.image.data[(r * W + c) * 3..][..3];
             let want: [u8; 3] = if in_box(c, r) {
-                [20, 180, 40]
+                [20, 180 + 10 * i as u8, 40]
             } else {
                 [200, 0, 0]
             };
@@ -98,22 +114,31 @@ async fn range_limits_mask_points() {
     assert_eq!(
         valid,
         32 * 24,
-        "only the box top (0.6 m) is nearer than 0.65 m"
+        "only the box top (0.600-0.608 m) is nearer than 0.65 m"
     );
 }
 
+/// Every capture is a recorded frame not handed out before, its depth paired with its own colour
+/// (librealsense's pipeline also hands out sets that pair a new frame of one stream with the
+/// other's previous one, and repeats); after the last one, a capture times out.
 #[tokio::test]
-async fn a_finished_recording_times_out_instead_of_hanging() {
+async fn captures_are_new_paired_frames_until_the_recording_ends() {
     let mut sensor = open();
-    let mut frames = 0;
+    let mut seen = Vec::new();
     let err = loop {
         match sensor.capture(Duration::from_millis(1500)).await {
-            Ok(_) => frames += 1,
+            Ok(frame) => {
+                let i = colour_index(&frame);
+                let z = frame.cloud.points[24 * W + 32][2] as f64;
+                assert!((z - box_top(i)).abs() < 1e-5, "colour {i} on depth {z}");
+                seen.push(i);
+            }
             Err(e) => break e,
         }
-        assert!(frames <= 5, "recording holds 5 frames");
+        assert!(seen.len() <= 5, "recording holds 5 frames: {seen:?}");
     };
-    assert!(frames >= 1);
+    assert!(!seen.is_empty());
+    assert!(seen.windows(2).all(|w| w[0] < w[1]), "{seen:?}");
     assert!(matches!(err, SensorError::Timeout(_)), "{err}");
 }
 

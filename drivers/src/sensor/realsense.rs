@@ -23,7 +23,7 @@ use realsense_rust::{
 use std::collections::HashSet;
 use std::path::PathBuf;
 use std::sync::{mpsc, Arc, Mutex};
-use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 /// Where the frames come from.
 #[derive(Clone, Debug, PartialEq)]
@@ -237,6 +237,8 @@ struct Stream {
     pipeline: ActivePipeline,
     align: Align,
     pointcloud: RsPointCloud,
+    /// Colour and depth frame numbers of the last set handed out.
+    last_numbers: Option<(u64, u64)>,
     // Dropped last: the pipeline refers to it.
     _context: Context,
 }
@@ -348,11 +350,48 @@ impl Stream {
                 pipeline,
                 align,
                 pointcloud,
+                last_numbers: None,
                 _context: context,
             },
             info,
             intrinsics,
         ))
+    }
+
+    /// Waits up to `timeout` for a frame set whose depth and colour were taken together and that
+    /// was not handed out before, aligned to colour.
+    ///
+    /// librealsense's pipeline hands out a set whenever either stream delivers: when its syncer
+    /// finds no partner it pairs the new frame with the other stream's previous one, and the same
+    /// pair can come out twice. Playback of a `.bag` shows both; a set mixing two instants would
+    /// put one instant's colour on another's depth, so such sets are skipped.
+    fn next_pair(&mut self, timeout: Duration) -> Result<(ColorFrame, DepthFrame), SensorError> {
+        let deadline = Instant::now() + timeout;
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            let frames: CompositeFrame = self.pipeline.wait(Some(left)).map_err(|e| match e {
+                realsense_rust::pipeline::FrameWaitError::DidTimeoutBeforeFrameArrival => {
+                    SensorError::Timeout(timeout)
+                }
+                e => SensorError::Capture(e.to_string()),
+            })?;
+            self.align.queue(frames).map_err(|e| rs_err("align")(&e))?;
+            let aligned = self.align.wait(timeout).map_err(|e| rs_err("align")(&e))?;
+            let color = aligned
+                .frames_of_type::<ColorFrame>()
+                .pop()
+                .ok_or_else(|| SensorError::Capture("frame set has no colour frame".into()))?;
+            let depth = aligned
+                .frames_of_type::<DepthFrame>()
+                .pop()
+                .ok_or_else(|| SensorError::Capture("frame set has no depth frame".into()))?;
+            let numbers = (color.frame_number(), depth.frame_number());
+            if self.last_numbers == Some(numbers) || !taken_together(&color, &depth) {
+                continue;
+            }
+            self.last_numbers = Some(numbers);
+            return Ok((color, depth));
+        }
     }
 
     fn capture(
@@ -361,22 +400,7 @@ impl Stream {
         settings: &SensorSettings,
         camera_frame: &str,
     ) -> Result<Frame, SensorError> {
-        let frames: CompositeFrame = self.pipeline.wait(Some(timeout)).map_err(|e| match e {
-            realsense_rust::pipeline::FrameWaitError::DidTimeoutBeforeFrameArrival => {
-                SensorError::Timeout(timeout)
-            }
-            e => SensorError::Capture(e.to_string()),
-        })?;
-        self.align.queue(frames).map_err(|e| rs_err("align")(&e))?;
-        let aligned = self.align.wait(timeout).map_err(|e| rs_err("align")(&e))?;
-        let color = aligned
-            .frames_of_type::<ColorFrame>()
-            .pop()
-            .ok_or_else(|| SensorError::Capture("frame set has no colour frame".into()))?;
-        let depth = aligned
-            .frames_of_type::<DepthFrame>()
-            .pop()
-            .ok_or_else(|| SensorError::Capture("frame set has no depth frame".into()))?;
+        let (color, depth) = self.next_pair(timeout)?;
         let (width, height) = (color.width(), color.height());
         if (depth.width(), depth.height()) != (width, height) {
             return Err(SensorError::Capture(format!(
@@ -455,6 +479,21 @@ impl Stream {
         frame.check().map_err(SensorError::Capture)?;
         Ok(frame)
     }
+}
+
+/// Whether a colour and a depth frame show the same instant: timestamps on one clock less than
+/// half a frame period apart. Frames on different clocks cannot be compared and are taken as
+/// paired, as librealsense's syncer paired them.
+fn taken_together(color: &ColorFrame, depth: &DepthFrame) -> bool {
+    if color.timestamp_domain() != depth.timestamp_domain() {
+        return true;
+    }
+    let fps = color
+        .stream_profile()
+        .framerate()
+        .max(depth.stream_profile().framerate())
+        .max(1);
+    (color.timestamp() - depth.timestamp()).abs() < 500.0 / fps as f64
 }
 
 /// Copies a colour frame into an RGB [`Image`], honouring the row stride.
