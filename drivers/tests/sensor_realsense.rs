@@ -42,7 +42,7 @@ fn in_box(c: usize, r: usize) -> bool {
 fn colour_index(frame: &Frame) -> usize {
     let g = frame.image.data[(24 * W + 32) * 3 + 1] as usize;
     assert!(
-        g >= 180 && (g - 180) % 10 == 0 && (g - 180) / 10 < 5,
+        g >= 180 && (g - 180).is_multiple_of(10) && (g - 180) / 10 < 5,
         "box green {g}"
     );
     (g - 180) / 10
