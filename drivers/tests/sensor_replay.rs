@@ -441,20 +441,26 @@ async fn corrupt_files_are_clear_errors_naming_file_and_problem() {
     // PCD and PLY headers
     let p = dir.join("bad.pcd");
     std::fs::write(&p, "VERSION 0.7\nFIELDS x y\nSIZE 4 4\nTYPE F F\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2\n").unwrap();
-    assert!(problem(&read_pcd(&p).unwrap_err()).contains("no x, y and z"));
+    assert!(problem(&read_pcd(&p).unwrap_err()).contains("FIELDS must include x, y and z"));
     std::fs::write(&p, "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 2\nHEIGHT 1\nPOINTS 2\nDATA binary_compressed\n").unwrap();
-    assert!(problem(&read_pcd(&p).unwrap_err()).contains("binary_compressed is not supported"));
+    let e = problem(&read_pcd(&p).unwrap_err());
+    assert!(
+        e.contains("binary_compressed data has no size header"),
+        "{e}"
+    );
     std::fs::write(&p, "VERSION 0.7\nFIELDS x y z\nSIZE 4 4 4\nTYPE F F F\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n1 2 zz\n").unwrap();
     let e = problem(&read_pcd(&p).unwrap_err());
     assert!(
-        e.contains("bad.pcd") && e.contains("line 9") && e.contains("\"zz\""),
+        e.contains("bad.pcd") && e.contains("line 9") && e.contains("`zz`"),
         "{e}"
     );
     let q = dir.join("bad.ply");
     std::fs::write(&q, "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\nend_header\n1 2 3\n").unwrap();
-    assert!(problem(&read_ply(&q, None).unwrap_err()).contains("1 vertex rows for 2"));
+    let e = problem(&read_ply(&q, None).unwrap_err());
+    assert!(e.contains("file ends before vertex 1 of 2"), "{e}");
     std::fs::write(&q, "solid x\n").unwrap();
-    assert!(problem(&read_ply(&q, None).unwrap_err()).contains("no `ply` magic"));
+    let e = problem(&read_ply(&q, None).unwrap_err());
+    assert!(e.contains("not a PLY file"), "{e}");
     // nothing there
     let e = problem(
         &ReplaySensor::open("cam", dir.join("nope"), ReplayOptions::default())

@@ -12,7 +12,8 @@
 //! as they are (NaN included), so PCL, Open3D and CloudCompare read the clouds too.
 
 use super::{Frame, Sensor, SensorError};
-use cell_types::{Intrinsics, PointCloud};
+use crate::cloud_file::pcd;
+use cell_types::Intrinsics;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, UNIX_EPOCH};
@@ -125,11 +126,10 @@ impl Recorder {
         let cloud = format!("{i:06}.pcd");
         let image = format!("{i:06}.png");
         let cloud_path = self.dir.join(&cloud);
-        std::fs::write(&cloud_path, encode_pcd(&frame.cloud)).map_err(|source| {
-            RecordError::Io {
-                path: cloud_path,
-                source,
-            }
+        let bytes = pcd::encode(&frame.cloud, pcd::DataKind::Binary).map_err(&invalid)?;
+        std::fs::write(&cloud_path, bytes).map_err(|source| RecordError::Io {
+            path: cloud_path,
+            source,
         })?;
         let image_path = self.dir.join(&image);
         let colour = if frame.image.channels == 3 {
@@ -186,82 +186,5 @@ impl Recorder {
         std::fs::write(&tmp, text)
             .and_then(|_| std::fs::rename(&tmp, &path))
             .map_err(|source| RecordError::Io { path, source })
-    }
-}
-
-/// PCD v0.7, `DATA binary`, little endian, with normals and `rgb` (packed `0x00RRGGBB`,
-/// PCL's layout) when the cloud has them.
-pub fn encode_pcd(cloud: &PointCloud) -> Vec<u8> {
-    let mut fields = vec!["x", "y", "z"];
-    if cloud.normals.is_some() {
-        fields.extend(["normal_x", "normal_y", "normal_z"]);
-    }
-    let mut types = vec!["F"; fields.len()];
-    if cloud.colors.is_some() {
-        fields.push("rgb");
-        types.push("U");
-    }
-    let n = fields.len();
-    let mut out = format!(
-        "# .PCD v0.7 - written by cell drivers::sensor::record\nVERSION 0.7\nFIELDS {}\nSIZE {}\nTYPE {}\nCOUNT {}\nWIDTH {}\nHEIGHT {}\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS {}\nDATA binary\n",
-        fields.join(" "),
-        vec!["4"; n].join(" "),
-        types.join(" "),
-        vec!["1"; n].join(" "),
-        cloud.width,
-        cloud.height,
-        cloud.points.len()
-    )
-    .into_bytes();
-    out.reserve(cloud.points.len() * n * 4);
-    for (i, p) in cloud.points.iter().enumerate() {
-        for v in p {
-            out.extend_from_slice(&v.to_le_bytes());
-        }
-        if let Some(ns) = &cloud.normals {
-            for v in ns[i] {
-                out.extend_from_slice(&v.to_le_bytes());
-            }
-        }
-        if let Some(cs) = &cloud.colors {
-            let [r, g, b] = cs[i];
-            let packed = (r as u32) << 16 | (g as u32) << 8 | b as u32;
-            out.extend_from_slice(&packed.to_le_bytes());
-        }
-    }
-    out
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn pcd_byte_layout() {
-        let cloud = PointCloud {
-            points: vec![[1.0, f32::NAN, -2.5]],
-            normals: Some(vec![[0.0, 0.0, 1.0]]),
-            colors: Some(vec![[0x12, 0x34, 0x56]]),
-            width: 1,
-            height: 1,
-            frame: "camera".into(),
-        };
-        let b = encode_pcd(&cloud);
-        let header = "# .PCD v0.7 - written by cell drivers::sensor::record\nVERSION 0.7\n\
-            FIELDS x y z normal_x normal_y normal_z rgb\nSIZE 4 4 4 4 4 4 4\nTYPE F F F F F F U\n\
-            COUNT 1 1 1 1 1 1 1\nWIDTH 1\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 1\nDATA binary\n";
-        assert_eq!(&b[..header.len()], header.as_bytes());
-        let data = &b[header.len()..];
-        assert_eq!(data.len(), 28);
-        assert_eq!(&data[0..4], &1.0f32.to_le_bytes());
-        assert_eq!(&data[4..8], &f32::NAN.to_le_bytes());
-        assert_eq!(&data[20..24], &1.0f32.to_le_bytes());
-        assert_eq!(&data[24..28], &[0x56, 0x34, 0x12, 0x00]); // 0x00RRGGBB little endian
-                                                              // without normals and colours: x y z only
-        let plain = PointCloud::unordered(vec![[0.0; 3]; 2], "camera");
-        let b = encode_pcd(&plain);
-        let text = String::from_utf8_lossy(&b);
-        assert!(text.contains("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n"));
-        assert!(text.contains("WIDTH 2\nHEIGHT 1\n"));
     }
 }

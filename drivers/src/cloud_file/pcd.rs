@@ -262,7 +262,7 @@ pub fn parse(bytes: &[u8]) -> Result<PointCloud, String> {
             let (buf, soa) = if data == DataKind::Binary {
                 if body.len() < rec * npoints {
                     return Err(format!(
-                        "binary data has {} bytes, {npoints} points of {rec} bytes need {}",
+                        "truncated: binary data has {} bytes, {npoints} points of {rec} bytes need {}",
                         body.len(),
                         rec * npoints
                     ));
@@ -279,7 +279,7 @@ pub fn parse(bytes: &[u8]) -> Result<PointCloud, String> {
                 }
                 if body.len() < 8 + csize {
                     return Err(format!(
-                        "binary_compressed: {csize} compressed bytes declared, {} present",
+                        "truncated: binary_compressed declares {csize} compressed bytes, {} present",
                         body.len() - 8
                     ));
                 }
@@ -435,4 +435,39 @@ pub fn write(path: impl AsRef<Path>, cloud: &PointCloud, kind: DataKind) -> Resu
     let path = path.as_ref();
     let bytes = encode(cloud, kind).map_err(|m| IoError::new(path, m))?;
     std::fs::write(path, bytes).map_err(|e| IoError::new(path, format!("cannot write: {e}")))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// PCL's binary layout: little-endian f32 fields in FIELDS order, `rgb` packed 0x00RRGGBB.
+    #[test]
+    fn binary_byte_layout() {
+        let cloud = PointCloud {
+            points: vec![[1.0, f32::NAN, -2.5]],
+            normals: Some(vec![[0.0, 0.0, 1.0]]),
+            colors: Some(vec![[0x12, 0x34, 0x56]]),
+            width: 1,
+            height: 1,
+            frame: "camera".into(),
+        };
+        let b = encode(&cloud, DataKind::Binary).unwrap();
+        let header = "# .PCD v0.7 - Point Cloud Data file format\n# frame camera\nVERSION 0.7\n\
+            FIELDS x y z normal_x normal_y normal_z rgb\nSIZE 4 4 4 4 4 4 4\nTYPE F F F F F F U\n\
+            COUNT 1 1 1 1 1 1 1\nWIDTH 1\nHEIGHT 1\nVIEWPOINT 0 0 0 1 0 0 0\nPOINTS 1\nDATA binary\n";
+        assert_eq!(&b[..header.len()], header.as_bytes());
+        let data = &b[header.len()..];
+        assert_eq!(data.len(), 28);
+        assert_eq!(&data[0..4], &1.0f32.to_le_bytes());
+        assert_eq!(&data[4..8], &f32::NAN.to_le_bytes());
+        assert_eq!(&data[20..24], &1.0f32.to_le_bytes());
+        assert_eq!(&data[24..28], &[0x56, 0x34, 0x12, 0x00]);
+        // without normals and colours: x y z only
+        let plain = PointCloud::unordered(vec![[0.0; 3]; 2], "camera");
+        let b = encode(&plain, DataKind::Binary).unwrap();
+        let text = String::from_utf8_lossy(&b);
+        assert!(text.contains("FIELDS x y z\nSIZE 4 4 4\nTYPE F F F\n"));
+        assert!(text.contains("WIDTH 2\nHEIGHT 1\n"));
+    }
 }
