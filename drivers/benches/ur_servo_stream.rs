@@ -18,6 +18,8 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(60.0);
+    // UR_BENCH_REALTIME=0 streams at normal priority, for the comparison with SCHED_FIFO.
+    let realtime = std::env::var("UR_BENCH_REALTIME").map_or(true, |v| v != "0");
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -42,7 +44,11 @@ fn main() {
             .collect();
         let traj = JointTrajectory::new(dt, q).expect("trajectory");
         let servo = ctl.servo(ServoParams::default()).await.expect("servo");
-        let (servo, rep) = stream_trajectory(servo, traj, StreamOptions::default()).await;
+        let opts = StreamOptions {
+            realtime_priority: realtime.then_some(80),
+            ..Default::default()
+        };
+        let (servo, rep) = stream_trajectory(servo, traj, opts).await;
         let rep = match rep {
             Ok(r) => r,
             Err((_, r)) => r,

@@ -201,6 +201,11 @@ async fn stream_chunks(
 
 /// Sums counts over chunks; the percentiles are the worst chunk's.
 fn merge(total: &mut StreamReport, r: &StreamReport) {
+    // Real-time for the whole execution only when every chunk ran at the same priority.
+    let first = total.cycles == 0 && total.seconds == 0.0;
+    if first || total.realtime_priority != r.realtime_priority {
+        total.realtime_priority = if first { r.realtime_priority } else { None };
+    }
     total.cycles += r.cycles;
     total.late_cycles += r.late_cycles;
     total.missed_cycles += r.missed_cycles;

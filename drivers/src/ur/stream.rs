@@ -4,6 +4,10 @@
 //! than a threshold), missed cycles (a whole period skipped) and underruns (a robot cycle that
 //! applied no new setpoint) are counted and reported, with the period error and the
 //! setpoint → acknowledge latency.
+//!
+//! The loop's thread asks for real-time scheduling (`SCHED_FIFO`, [`StreamOptions::
+//! realtime_priority`]), as real-time robot clients do, so that ordinary processes cannot take
+//! the core between deadlines; its previous scheduling is restored when the loop ends.
 
 use super::control::{ControlError, ServoStream};
 use std::time::{Duration, Instant};
@@ -64,6 +68,29 @@ pub struct StreamOptions {
     pub late_threshold: Duration,
     /// Extra cycles holding the last sample, so the robot settles on it.
     pub hold_cycles: usize,
+    /// `SCHED_FIFO` priority for the loop's thread (1-99; Linux's own per-CPU threads use 99);
+    /// `None` keeps the thread's scheduling. When the OS refuses (no `CAP_SYS_NICE` or
+    /// `RLIMIT_RTPRIO`), the loop runs at normal priority, logs a warning and the report says so.
+    pub realtime_priority: Option<i32>,
+}
+
+impl StreamOptions {
+    /// Checks the settings before anything moves.
+    pub fn validate(&self) -> Result<(), ControlError> {
+        if self.period.is_zero() {
+            return Err(ControlError::InvalidArgument(
+                "stream period must be > 0".into(),
+            ));
+        }
+        if let Some(p) = self.realtime_priority {
+            if !(1..=99).contains(&p) {
+                return Err(ControlError::InvalidArgument(format!(
+                    "realtime_priority must be 1-99 (SCHED_FIFO), got {p}"
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for StreamOptions {
@@ -73,6 +100,7 @@ impl Default for StreamOptions {
             spin: Duration::from_micros(300),
             late_threshold: Duration::from_micros(100),
             hold_cycles: 10,
+            realtime_priority: Some(80),
         }
     }
 }
@@ -127,6 +155,8 @@ pub struct StreamReport {
     /// The error that ended the stream early, if any.
     pub error: Option<String>,
     pub seconds: f64,
+    /// The `SCHED_FIFO` priority the loop ran at; `None` when not asked for or refused.
+    pub realtime_priority: Option<i32>,
 }
 
 const RING: usize = 1024;
@@ -144,6 +174,7 @@ pub struct ServoStreamer {
     missed: u64,
     underruns: u64,
     seconds: f64,
+    realtime_priority: Option<i32>,
 }
 
 impl ServoStreamer {
@@ -161,6 +192,7 @@ impl ServoStreamer {
             missed: 0,
             underruns: 0,
             seconds: 0.0,
+            realtime_priority: None,
             opts,
         }
     }
@@ -173,9 +205,26 @@ impl ServoStreamer {
         servo: &mut ServoStream,
         traj: &JointTrajectory,
     ) -> Result<(), ControlError> {
+        self.opts.validate()?;
+        let previous = match self.opts.realtime_priority {
+            Some(p) => match realtime::enter(p) {
+                Ok(previous) => {
+                    self.realtime_priority = Some(p);
+                    Some(previous)
+                }
+                Err(e) => {
+                    tracing::warn!(target: "ur_stream", "SCHED_FIFO {p} refused ({e}); streaming at normal priority");
+                    None
+                }
+            },
+            None => None,
+        };
         let t0 = Instant::now();
         let r = self.run_inner(handle, servo, traj);
         self.seconds = t0.elapsed().as_secs_f64();
+        if let Some(previous) = previous {
+            realtime::leave(previous);
+        }
         r
     }
 
@@ -285,6 +334,59 @@ impl ServoStreamer {
             ack_latency_cycles: Stats::of(&mut cyc),
             error: None,
             seconds: self.seconds,
+            realtime_priority: self.realtime_priority,
+        }
+    }
+}
+
+/// Per-thread real-time scheduling through pthreads. Written by hand over `libc`: the
+/// scheduling crates set process-wide policy or need a thread handle of their own.
+mod realtime {
+    /// A thread's scheduling before [`enter`], for [`leave`].
+    pub struct Previous {
+        policy: libc::c_int,
+        param: libc::sched_param,
+    }
+
+    /// Puts the calling thread under `SCHED_FIFO` at `priority`.
+    pub fn enter(priority: i32) -> std::io::Result<Previous> {
+        // SAFETY: pthread_self is always valid for the calling thread; the out-pointers point
+        // at live locals.
+        unsafe {
+            let me = libc::pthread_self();
+            let mut policy = 0;
+            let mut param: libc::sched_param = std::mem::zeroed();
+            let e = libc::pthread_getschedparam(me, &mut policy, &mut param);
+            if e != 0 {
+                return Err(std::io::Error::from_raw_os_error(e));
+            }
+            let mut rt: libc::sched_param = std::mem::zeroed();
+            rt.sched_priority = priority;
+            let e = libc::pthread_setschedparam(me, libc::SCHED_FIFO, &rt);
+            if e != 0 {
+                return Err(std::io::Error::from_raw_os_error(e));
+            }
+            Ok(Previous { policy, param })
+        }
+    }
+
+    /// Restores the calling thread's scheduling from before [`enter`].
+    pub fn leave(previous: Previous) {
+        // SAFETY: as in `enter`; restoring a policy the thread had cannot be refused.
+        unsafe {
+            libc::pthread_setschedparam(libc::pthread_self(), previous.policy, &previous.param);
+        }
+    }
+
+    /// The calling thread's policy and priority.
+    #[cfg(test)]
+    pub fn current() -> (libc::c_int, i32) {
+        // SAFETY: as in `enter`.
+        unsafe {
+            let mut policy = 0;
+            let mut param: libc::sched_param = std::mem::zeroed();
+            libc::pthread_getschedparam(libc::pthread_self(), &mut policy, &mut param);
+            (policy, param.sched_priority)
         }
     }
 }
@@ -323,6 +425,43 @@ pub async fn stream_trajectory(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn options_out_of_range_are_refused_before_streaming() {
+        assert!(StreamOptions::default().validate().is_ok());
+        for p in [0, 100, -5] {
+            let o = StreamOptions {
+                realtime_priority: Some(p),
+                ..Default::default()
+            };
+            let e = o.validate().unwrap_err().to_string();
+            assert!(e.contains("realtime_priority must be 1-99"), "{e}");
+        }
+        let o = StreamOptions {
+            period: Duration::ZERO,
+            ..Default::default()
+        };
+        assert!(o.validate().is_err());
+    }
+
+    /// Entering sets SCHED_FIFO at the priority, leaving restores what the thread had. Where the
+    /// OS refuses real-time scheduling, the refusal must be a permission error.
+    #[test]
+    fn realtime_scheduling_is_entered_and_restored() {
+        std::thread::spawn(|| {
+            let before = realtime::current();
+            match realtime::enter(10) {
+                Ok(previous) => {
+                    assert_eq!(realtime::current(), (libc::SCHED_FIFO, 10));
+                    realtime::leave(previous);
+                    assert_eq!(realtime::current(), before);
+                }
+                Err(e) => assert_eq!(e.raw_os_error(), Some(libc::EPERM), "{e}"),
+            }
+        })
+        .join()
+        .unwrap();
+    }
 
     #[test]
     fn sampling_is_exact_at_knots_and_linear_between() {
