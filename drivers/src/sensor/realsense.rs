@@ -482,8 +482,9 @@ impl Stream {
 }
 
 /// Whether a colour and a depth frame show the same instant: timestamps on one clock less than
-/// half a frame period apart. Frames on different clocks cannot be compared and are taken as
-/// paired, as librealsense's syncer paired them.
+/// half a frame period (of the slower stream) apart, the tolerance librealsense's timestamp
+/// syncer itself matches with. Frames on different clocks cannot be compared and are taken as
+/// paired, as the syncer paired them.
 fn taken_together(color: &ColorFrame, depth: &DepthFrame) -> bool {
     if color.timestamp_domain() != depth.timestamp_domain() {
         return true;
@@ -491,7 +492,7 @@ fn taken_together(color: &ColorFrame, depth: &DepthFrame) -> bool {
     let fps = color
         .stream_profile()
         .framerate()
-        .max(depth.stream_profile().framerate())
+        .min(depth.stream_profile().framerate())
         .max(1);
     (color.timestamp() - depth.timestamp()).abs() < 500.0 / fps as f64
 }

@@ -206,6 +206,7 @@ impl ServoStreamer {
         traj: &JointTrajectory,
     ) -> Result<(), ControlError> {
         self.opts.validate()?;
+        self.realtime_priority = None;
         let previous = match self.opts.realtime_priority {
             Some(p) => match realtime::enter(p) {
                 Ok(previous) => {
