@@ -27,6 +27,21 @@ impl IoError {
     }
 }
 
+/// Reads `path` and parses its bytes with `parse`, naming the file in either error.
+fn parse_file<T>(
+    path: &Path,
+    parse: impl FnOnce(&[u8]) -> Result<T, String>,
+) -> Result<T, IoError> {
+    let bytes = std::fs::read(path).map_err(|e| IoError::new(path, format!("cannot read: {e}")))?;
+    parse(&bytes).map_err(|m| IoError::new(path, m))
+}
+
+/// Writes the bytes an encoder made to `path`, naming the file in either error.
+fn write_file(path: &Path, encoded: Result<Vec<u8>, String>) -> Result<(), IoError> {
+    let bytes = encoded.map_err(|m| IoError::new(path, m))?;
+    std::fs::write(path, bytes).map_err(|e| IoError::new(path, format!("cannot write: {e}")))
+}
+
 /// The file's extension, lower case (empty when it has none).
 pub fn extension(path: &Path) -> String {
     path.extension()

@@ -47,9 +47,7 @@ impl Field {
 
 /// Read a PCD file.
 pub fn read(path: impl AsRef<Path>) -> Result<PointCloud, IoError> {
-    let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| IoError::new(path, format!("cannot read: {e}")))?;
-    parse(&bytes).map_err(|m| IoError::new(path, m))
+    super::parse_file(path.as_ref(), parse)
 }
 
 /// Parse PCD bytes; the error names the line or what is inconsistent.
@@ -95,6 +93,12 @@ pub fn parse(bytes: &[u8]) -> Result<PointCloud, String> {
                 })
                 .collect()
         };
+        let one = |what: &str| -> Result<usize, String> {
+            nums(what)?
+                .first()
+                .copied()
+                .ok_or(format!("line {n}: {what} has no value"))
+        };
         match tok[0] {
             "VERSION" | "VIEWPOINT" => {}
             "FIELDS" => names = tok[1..].iter().map(|s| s.to_string()).collect(),
@@ -109,30 +113,9 @@ pub fn parse(bytes: &[u8]) -> Result<PointCloud, String> {
                     .collect::<Result<_, _>>()?
             }
             "COUNT" => counts = nums("COUNT")?,
-            "WIDTH" => {
-                width = Some(
-                    nums("WIDTH")?
-                        .first()
-                        .copied()
-                        .ok_or(format!("line {n}: WIDTH has no value"))?,
-                )
-            }
-            "HEIGHT" => {
-                height = Some(
-                    nums("HEIGHT")?
-                        .first()
-                        .copied()
-                        .ok_or(format!("line {n}: HEIGHT has no value"))?,
-                )
-            }
-            "POINTS" => {
-                npoints = Some(
-                    nums("POINTS")?
-                        .first()
-                        .copied()
-                        .ok_or(format!("line {n}: POINTS has no value"))?,
-                )
-            }
+            "WIDTH" => width = Some(one("WIDTH")?),
+            "HEIGHT" => height = Some(one("HEIGHT")?),
+            "POINTS" => npoints = Some(one("POINTS")?),
             "DATA" => {
                 data = match tok.get(1).copied() {
                     Some("ascii") => DataKind::Ascii,
@@ -432,9 +415,7 @@ pub fn encode(cloud: &PointCloud, kind: DataKind) -> Result<Vec<u8>, String> {
 
 /// Write a PCD file.
 pub fn write(path: impl AsRef<Path>, cloud: &PointCloud, kind: DataKind) -> Result<(), IoError> {
-    let path = path.as_ref();
-    let bytes = encode(cloud, kind).map_err(|m| IoError::new(path, m))?;
-    std::fs::write(path, bytes).map_err(|e| IoError::new(path, format!("cannot write: {e}")))
+    super::write_file(path.as_ref(), encode(cloud, kind))
 }
 
 #[cfg(test)]

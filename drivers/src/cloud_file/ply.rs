@@ -104,9 +104,7 @@ struct Element {
 
 /// Read a PLY file.
 pub fn read(path: impl AsRef<Path>) -> Result<PlyData, IoError> {
-    let path = path.as_ref();
-    let bytes = std::fs::read(path).map_err(|e| IoError::new(path, format!("cannot read: {e}")))?;
-    parse(&bytes).map_err(|m| IoError::new(path, m))
+    super::parse_file(path.as_ref(), parse)
 }
 
 /// Parse PLY bytes; the error is a message naming the line or byte.
@@ -541,7 +539,5 @@ pub fn write(
     faces: Option<&[[u32; 3]]>,
     format: Format,
 ) -> Result<(), IoError> {
-    let path = path.as_ref();
-    let bytes = encode(cloud, faces, format).map_err(|m| IoError::new(path, m))?;
-    std::fs::write(path, bytes).map_err(|e| IoError::new(path, format!("cannot write: {e}")))
+    super::write_file(path.as_ref(), encode(cloud, faces, format))
 }

@@ -20,7 +20,7 @@
 
 use super::record::{FrameEntry, Manifest, FORMAT, MANIFEST};
 use super::{BoxFuture, Frame, Health, Image, Sensor, SensorError, SensorInfo, SensorSettings};
-use crate::cloud_file::{pcd, ply};
+use crate::cloud_file::{extension, pcd, ply};
 use cell_types::{Intrinsics, PointCloud};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
@@ -275,12 +275,7 @@ fn files_with(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>, ReplayError> {
     let rd = std::fs::read_dir(dir).map_err(|e| file_err(dir, e.to_string()))?;
     let mut v: Vec<PathBuf> = rd
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| {
-            p.is_file()
-                && p.extension()
-                    .and_then(|x| x.to_str())
-                    .is_some_and(|x| exts.contains(&x.to_ascii_lowercase().as_str()))
-        })
+        .filter(|p| p.is_file() && exts.contains(&extension(p).as_str()))
         .collect();
     v.sort();
     Ok(v)
@@ -490,10 +485,7 @@ fn load(
         }
         Item::Cloud(path) => {
             let k = cloud_intrinsics(dir, options, path)?;
-            let is_ply = path
-                .extension()
-                .is_some_and(|x| x.eq_ignore_ascii_case("ply"));
-            let mut cloud = if is_ply {
+            let mut cloud = if extension(path) == "ply" {
                 read_ply(path, k.width.zip(k.height))?
             } else {
                 read_pcd(path)?
