@@ -17,9 +17,10 @@
 //!    otherwise the one nearest the image's top-left.
 //! 6. Sub-pixel refinement: the `cornerSubPix` criterion — the corner is the point that every
 //!    image gradient in a window around it is orthogonal to — iterated to 1e-3 px, on the image
-//!    smoothed by a Gaussian of σ = 0.8 px. A checkerboard corner is point-symmetric, so a
-//!    symmetric blur does not move it; it band-limits crisp renders, whose aliased edges
-//!    otherwise bias the estimate by several hundredths of a pixel.
+//!    blurred to a total edge blur of σ = 1 px (crisp renders are band-limited, photographs
+//!    blurred by their optics are left nearly as they are), in the largest window up to
+//!    OpenCV's customary 23 × 23 px that stays clear of the neighbouring corners and in which
+//!    the refinement is stable.
 
 use crate::CalibError;
 use std::collections::HashMap;
@@ -381,12 +382,30 @@ impl<'a> Grower<'a> {
     }
 }
 
-/// Detected corners in board order (px, pixel centres at integer coordinates).
+/// The inner corners of a `cols × rows` checkerboard in board order (px, pixel centres at
+/// integer coordinates; see the module docs).
 pub fn detect_checkerboard(
     img: &Gray,
     cols: usize,
     rows: usize,
 ) -> Result<Vec<[f64; 2]>, CalibError> {
+    detect(img, cols, rows).map(|d| d.corners)
+}
+
+/// A detected board and how its corners were refined.
+#[derive(Clone, Debug)]
+pub struct Detection {
+    /// Inner corners (px) in board order.
+    pub corners: Vec<[f64; 2]>,
+    /// Half-size of the sub-pixel refinement window: (2·half+1)² px, the `winSize` of
+    /// OpenCV's `cornerSubPix` that computes the same criterion.
+    pub window_half: usize,
+    /// Measured blur of the board's edges (Gaussian σ, px); NaN if it could not be measured.
+    pub edge_blur_px: f64,
+}
+
+/// [`detect_checkerboard`], also reporting the refinement window and the measured edge blur.
+pub fn detect(img: &Gray, cols: usize, rows: usize) -> Result<Detection, CalibError> {
     if cols < 2 || rows < 2 {
         return Err(CalibError::Input(format!(
             "pattern {cols}x{rows}: need at least 2x2 inner corners"
@@ -520,17 +539,65 @@ pub fn detect_checkerboard(
         };
         cells.insert(key, pts[k]);
     }
-    let mut order = ordering(img, &cells, cols, rows);
-    // Sub-pixel refinement on the unsmoothed image, in a window of up to 23 × 23 px (OpenCV's
-    // customary `cornerSubPix` window of half-size 11), smaller where the squares are too small
-    // for it to stay clear of the neighbouring corners.
-    let spacing = min_spacing(&order, cols, rows);
-    let half = ((0.4 * spacing).floor() as i64).clamp(2, 11);
-    let band_limited = gaussian(img, 0.8);
-    for p in order.iter_mut() {
-        *p = corner_subpix(&band_limited, *p, half);
+    let order = ordering(img, &cells, cols, rows);
+    let edge_blur_px = edge_blur(img, &order, cols, rows);
+    let band_limited = gaussian(img, pre_blur(edge_blur_px));
+    let (corners, window_half) = refine_all(&band_limited, &order, cols, rows);
+    Ok(Detection {
+        corners,
+        window_half,
+        edge_blur_px,
+    })
+}
+
+/// Total blur (σ, px) the sub-pixel refinement works at. Crisp renders (edge σ ≈ 0.55 px) are
+/// blurred to it, which removes the several hundredths of a pixel that aliased edges otherwise
+/// bias the estimate by; a photograph's optics usually blur by that much already (edge σ
+/// 0.9-1.2 px on OpenCV's sample photos) and get little or no extra blur, so that the corner is
+/// where `cornerSubPix` finds it on the raw image. A checkerboard corner is point-symmetric, so
+/// a symmetric blur does not move it on the ideal board.
+const REFINE_BLUR_PX: f64 = 1.0;
+
+/// The σ of the Gaussian that brings edges of blur σ `edge` to [`REFINE_BLUR_PX`] (blurs
+/// add in quadrature); 0.8 px when the edge blur could not be measured.
+fn pre_blur(edge: f64) -> f64 {
+    if !edge.is_finite() {
+        return 0.8;
     }
-    Ok(order)
+    (REFINE_BLUR_PX * REFINE_BLUR_PX - edge * edge)
+        .max(0.0)
+        .sqrt()
+}
+
+/// Sub-pixel refinement of every corner in one window size for the whole board: up to 23 × 23
+/// px (OpenCV's customary `cornerSubPix` window of half-size 11), at most 0.4 × the smallest
+/// spacing between neighbouring corners so that it stays clear of them, and shrunk further
+/// until the board's refinement is stable: a window that reaches other structure (the board's
+/// rim, a strongly blurred and distorted neighbour) makes the criterion's fixed point jump by
+/// pixels between one window size and the next, where on a clean corner the two agree to a few
+/// hundredths (measured on OpenCV's sample photos: jumps of 0.5-12 px, against ≤ 0.15 px
+/// otherwise). Returns the corners and the half-size used.
+fn refine_all(img: &Gray, start: &[P], cols: usize, rows: usize) -> (Vec<P>, usize) {
+    const STABLE_PX: f64 = 0.3;
+    let spacing = min_spacing(start, cols, rows);
+    let refine =
+        |half: i64| -> Vec<P> { start.iter().map(|&p| corner_subpix(img, p, half)).collect() };
+    let mut half = ((0.4 * spacing).floor() as i64).clamp(2, 11);
+    let mut here = refine(half);
+    while half > 2 {
+        let smaller = refine(half - 1);
+        let jump = here
+            .iter()
+            .zip(&smaller)
+            .map(|(a, b)| norm(sub(*a, *b)))
+            .fold(0.0, f64::max);
+        if jump <= STABLE_PX {
+            break;
+        }
+        half -= 1;
+        here = smaller;
+    }
+    (here, half as usize)
 }
 
 /// A grown grid can carry a few stray corners outside the board (clutter that passed every
@@ -584,6 +651,73 @@ fn bbox(g: &HashMap<(i32, i32), usize>) -> (i32, i32, i32, i32) {
     let j0 = g.keys().map(|c| c.1).min().unwrap_or(0);
     let j1 = g.keys().map(|c| c.1).max().unwrap_or(0);
     (i0, i1, j0, j1)
+}
+
+/// The blur of the board's edges, as the σ of a Gaussian-blurred step: the median over the links
+/// between neighbouring corners of the 10-90 % rise distance across the edge (bilinear samples
+/// every 0.1 px on the unsmoothed image, three profiles per link) divided by 2.563 (= 2 ·
+/// 1.2816, the 10-90 % width of a Gaussian edge in σ). NaN when no edge could be measured.
+fn edge_blur(img: &Gray, c: &[P], cols: usize, rows: usize) -> f64 {
+    let mut widths = Vec::new();
+    let mut profile = Vec::new();
+    let mut link = |a: P, b: P| {
+        let d = sub(b, a);
+        let l = norm(d);
+        if l.is_nan() || l <= 4.0 {
+            return;
+        }
+        let u = [d[0] / l, d[1] / l];
+        let n = [-u[1], u[0]];
+        let reach = 0.3 * l;
+        let steps = (2.0 * reach / 0.1) as usize;
+        for along in [-0.15, 0.0, 0.15] {
+            let m = [
+                0.5 * (a[0] + b[0]) + u[0] * along * l,
+                0.5 * (a[1] + b[1]) + u[1] * along * l,
+            ];
+            profile.clear();
+            profile.extend((0..=steps).map(|k| {
+                let t = -reach + k as f64 * 0.1;
+                img.sample(m[0] + t * n[0], m[1] + t * n[1])
+            }));
+            let (first, last) = (profile[0], profile[steps]);
+            if first > last {
+                profile.reverse();
+            }
+            let lo = profile[..steps / 4].iter().sum::<f64>() / (steps / 4) as f64;
+            let hi = profile[steps - steps / 4..].iter().sum::<f64>() / (steps / 4) as f64;
+            if hi - lo < 0.05 {
+                continue;
+            }
+            let cross = |f: f64| {
+                let level = lo + f * (hi - lo);
+                let k = profile.iter().position(|&v| v > level)?;
+                (k > 0).then(|| {
+                    let (v0, v1) = (profile[k - 1], profile[k]);
+                    (k - 1) as f64 + (level - v0) / (v1 - v0)
+                })
+            };
+            if let (Some(x10), Some(x90)) = (cross(0.1), cross(0.9)) {
+                widths.push((x90 - x10) * 0.1);
+            }
+        }
+    };
+    for j in 0..rows {
+        for i in 0..cols {
+            let p = c[j * cols + i];
+            if i + 1 < cols {
+                link(p, c[j * cols + i + 1]);
+            }
+            if j + 1 < rows {
+                link(p, c[(j + 1) * cols + i]);
+            }
+        }
+    }
+    if widths.is_empty() {
+        return f64::NAN;
+    }
+    widths.sort_by(f64::total_cmp);
+    widths[widths.len() / 2] / 2.563
 }
 
 fn min_spacing(c: &[P], cols: usize, rows: usize) -> f64 {

@@ -127,3 +127,32 @@ fn partial_and_wrong_size_rejected() {
     let blank = calib::detect::Gray::new(100, 100);
     assert!(detect_checkerboard(&blank, 9, 6).is_err());
 }
+
+#[test]
+fn edge_blur_is_measured_and_refinement_stays_accurate() {
+    // The renders' own edges (4×4 supersampled pixels) measure σ ≈ 0.55 px; an optical blur b
+    // adds in quadrature. The refinement blurs crisp edges up to σ 1 px and leaves blurred ones.
+    for (blur, seed) in [(0.0, 1), (1.0, 2), (1.5, 3), (2.0, 4)] {
+        let (img, truth) = render(
+            &BOARD,
+            &cam(),
+            &pose(0.3, -0.2, 0.5, 0.45),
+            &RenderOptions {
+                blur,
+                noise: 0.005,
+                seed,
+                ..Default::default()
+            },
+        );
+        let d = calib::detect::detect(&img, 9, 6).unwrap();
+        let expected = (blur * blur + 0.55f64 * 0.55).sqrt();
+        assert!(
+            (d.edge_blur_px - expected).abs() < 0.15,
+            "blur {blur}: measured edge σ {} px, expected ≈ {expected}",
+            d.edge_blur_px
+        );
+        assert!((2..=11).contains(&d.window_half), "{}", d.window_half);
+        let e = mean_err(&d.corners, &truth);
+        assert!(e <= 0.05, "blur {blur}: mean error {e} px");
+    }
+}

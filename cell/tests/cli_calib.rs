@@ -221,6 +221,11 @@ fn detect_and_intrinsics_on_renders() {
         .sum::<f64>()
         / 54.0;
     assert!(e < 0.1, "{e}");
+    // The refinement window (for a peer's cornerSubPix) and the measured edge blur.
+    let half = v["window_half"].as_u64().unwrap();
+    assert!((2..=11).contains(&half), "{v}");
+    let blur = v["edge_blur_px"].as_f64().unwrap();
+    assert!(blur > 0.2 && blur < 3.0, "{v}");
     let (code, _, err) = run(&["calib", "detect", &files[0], "--pattern", "9x7"]);
     assert_eq!(code, 1);
     assert!(err.contains("9x7") || err.contains("partial"), "{err}");

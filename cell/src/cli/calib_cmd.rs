@@ -357,9 +357,17 @@ fn detect(a: &DetectArgs, json_out: bool) -> anyhow::Result<()> {
         }
     }
     let img = Gray::load(&a.image).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let corners = detect_checkerboard(&img, cols, rows)
+    let found = calib::detect::detect(&img, cols, rows)
         .map_err(|e| anyhow::anyhow!("{}: {e}", a.image.display()))?;
-    let mut doc = json!({ "corners": corners, "pattern": [cols, rows] });
+    let corners = found.corners;
+    // The refinement window and the edge blur let a peer refine with the same window
+    // (bench/opencv_real_photos.py passes it to cornerSubPix as winSize).
+    let mut doc = json!({
+        "corners": corners,
+        "pattern": [cols, rows],
+        "window_half": found.window_half,
+        "edge_blur_px": found.edge_blur_px,
+    });
     if let Some(sq) = a.square {
         let b = Board {
             cols,
