@@ -9,12 +9,14 @@
 
 use super::kdtree::KdTree3;
 use super::visibility::{visible_points, View};
+use super::warm_nn::NeighbourGraph;
 use cell_types::PointCloud;
 use nalgebra::{
     Isometry3, Matrix3, Matrix6, Point3, Translation3, UnitQuaternion, Vector3, Vector6,
 };
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::OnceLock;
 
 /// ICP error model.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
@@ -270,6 +272,9 @@ pub struct Target {
     /// The capture's own normals (the sensor's, averaged per voxel), for fine layers
     /// ([`Layer::is_fine`]); `None` when the capture had none.
     pub capture_normals: Option<Vec<[f32; 3]>>,
+    /// Neighbour graph for warm-started nearest-neighbour search, built on the first
+    /// registration that uses it.
+    pub neighbours: OnceLock<NeighbourGraph>,
 }
 
 impl Target {
@@ -304,11 +309,17 @@ impl Target {
             normals,
             tree,
             capture_normals,
+            neighbours: OnceLock::new(),
         })
     }
 
     /// The normals a layer uses: the capture's in fine layers when there are any, else the
     /// estimated ones.
+    fn neighbour_graph(&self) -> &NeighbourGraph {
+        self.neighbours
+            .get_or_init(|| NeighbourGraph::new(&self.points, &self.tree))
+    }
+
     fn normals_for(&self, fine: bool) -> Option<&Vec<[f32; 3]>> {
         match (&self.capture_normals, fine) {
             (Some(n), true) => Some(n),
@@ -375,7 +386,10 @@ fn v3(p: &[f32; 3]) -> Vector3<f64> {
 
 /// Nearest-neighbour pairs of the `source` model points within `max_distance`, dropping those
 /// whose model normal and target normal (from `normals`, when given) differ by more than
-/// `max_normal_angle`.
+/// `max_normal_angle`. With `previous` (one entry per source point: its nearest target point
+/// in the last iteration, or `u32::MAX`), the search starts from there
+/// ([`NeighbourGraph::nearest_from`], exact) and `previous` is updated.
+#[allow(clippy::too_many_arguments)]
 fn correspondences(
     model: &Model,
     source: &[usize],
@@ -384,34 +398,69 @@ fn correspondences(
     t: &Isometry3<f64>,
     max_distance: f64,
     max_normal_angle: f64,
+    previous: Option<&mut [u32]>,
 ) -> Vec<Corr> {
     let max2 = (max_distance * max_distance) as f32;
     let cos_min = max_normal_angle.cos();
     let check_normals = max_normal_angle < std::f64::consts::PI;
-    source
-        .par_iter()
-        .with_min_len(256)
-        .filter_map(|&i| {
-            let p = t * Point3::from(v3(&model.points[i]));
-            let (j, d2) = target.tree.nearest(&[p.x as f32, p.y as f32, p.z as f32])?;
-            if d2 > max2 {
-                return None;
-            }
-            if check_normals {
-                if let Some(tn) = normals {
-                    let ns = t.rotation * v3(&model.normals[i]);
-                    if ns.dot(&v3(&tn[j])) < cos_min {
-                        return None;
-                    }
+    let accept = |i: usize, j: usize, d2: f32| {
+        if d2 > max2 {
+            return None;
+        }
+        if check_normals {
+            if let Some(tn) = normals {
+                let ns = t.rotation * v3(&model.normals[i]);
+                if ns.dot(&v3(&tn[j])) < cos_min {
+                    return None;
                 }
             }
-            Some(Corr {
-                src: i as u32,
-                tgt: j as u32,
-                d2,
-            })
+        }
+        Some(Corr {
+            src: i as u32,
+            tgt: j as u32,
+            d2,
         })
-        .collect()
+    };
+    let moved = |i: usize| {
+        let p = t * Point3::from(v3(&model.points[i]));
+        [p.x as f32, p.y as f32, p.z as f32]
+    };
+    match previous {
+        None => source
+            .par_iter()
+            .with_min_len(256)
+            .filter_map(|&i| {
+                let (j, d2) = target.tree.nearest(&moved(i))?;
+                accept(i, j, d2)
+            })
+            .collect(),
+        Some(previous) => {
+            let graph = target.neighbour_graph();
+            source
+                .par_iter()
+                .zip(previous.par_iter_mut())
+                .with_min_len(256)
+                .filter_map(|(&i, prev)| {
+                    let q = moved(i);
+                    let (j, d2) = if *prev == u32::MAX {
+                        target.tree.nearest(&q)?
+                    } else {
+                        match graph.nearest_from(&target.points, &q, *prev) {
+                            Ok((j, d2)) => (j as usize, d2),
+                            // The walk's best bounds the search; beyond `max_distance` no
+                            // neighbour would be accepted, so that bounds it too.
+                            Err((b, bound)) => {
+                                *prev = b;
+                                target.tree.nearest_within(&q, bound.min(max2))?
+                            }
+                        }
+                    };
+                    *prev = j as u32;
+                    accept(i, j, d2)
+                })
+                .collect()
+        }
+    }
 }
 
 /// Plane-like covariance of a point with unit normal `n`: ε along the normal, 1 in the plane.
@@ -434,13 +483,10 @@ fn step(
     corr: &[Corr],
 ) -> Option<Isometry3<f64>> {
     let (method, kernel, point_weight) = (layer.method, layer.kernel, layer.point_weight);
-    let src: Vec<Vector3<f64>> = corr
-        .iter()
-        .map(|c| (t * Point3::from(v3(&model.points[c.src as usize]))).coords)
-        .collect();
-    let centroid = src.iter().sum::<Vector3<f64>>() / src.len() as f64;
+    let moved = |c: &Corr| (t * Point3::from(v3(&model.points[c.src as usize]))).coords;
     match method {
         Method::PointToPoint => {
+            let src: Vec<Vector3<f64>> = corr.iter().map(moved).collect();
             let w: Vec<f64> = corr
                 .iter()
                 .map(|c| kernel.weight((c.d2 as f64).sqrt()))
@@ -474,13 +520,20 @@ fn step(
         Method::PointToPlane | Method::Generalized => {
             let tn = normals?;
             let rot = t.rotation;
+            // The linearisation point: the correspondences' centroid (the mean of the model
+            // points, moved), so that rotation and translation are well separated.
+            let model_sum = corr
+                .iter()
+                .map(|c| v3(&model.points[c.src as usize]))
+                .sum::<Vector3<f64>>();
+            let centroid = (t * Point3::from(model_sum / corr.len() as f64)).coords;
             let (h, g) = corr
                 .par_iter()
-                .zip(src.par_iter())
                 .with_min_len(256)
                 .fold(
                     || (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros()),
-                    |(mut h, mut g), (c, p)| {
+                    |(mut h, mut g), c| {
+                        let p = &moved(c);
                         let q = v3(&target.points[c.tgt as usize]);
                         let n = v3(&tn[c.tgt as usize]);
                         let a = p - centroid;
@@ -495,8 +548,8 @@ fn step(
                                 n.y,
                                 n.z,
                             );
-                            h += j * j.transpose() * w;
-                            g += j * (w * r);
+                            h.ger(w, &j, &j, 1.0);
+                            g.axpy(w * r, &j, 1.0);
                             if point_weight > 0.0 {
                                 // e(ξ) = p − q + ω×a + v: ∂e/∂ω = −[a]×, ∂e/∂v = I.
                                 let e = p - q;
@@ -616,6 +669,7 @@ pub fn register(
         let mut iterations = 0;
         let mut converged = false;
         let mut prev_rmse = f64::INFINITY;
+        let mut nearest = vec![u32::MAX; visible.len()];
         for _ in 0..layer.max_iterations {
             let mut corr = correspondences(
                 model,
@@ -625,6 +679,7 @@ pub fn register(
                 &t,
                 layer.max_distance,
                 layer.max_normal_angle,
+                Some(&mut nearest),
             );
             if let Some(k) = layer.trim {
                 trim(&mut corr, k, 2.0 * model.spacing);
@@ -660,6 +715,7 @@ pub fn register(
             &t,
             layer.max_distance,
             layer.max_normal_angle,
+            Some(&mut nearest),
         );
         let (fitness, rmse) = stats(&corr, visible.len());
         reports.push(LayerReport {
@@ -697,6 +753,7 @@ pub fn evaluate(
         t_scene_model,
         inlier_distance,
         std::f64::consts::PI,
+        None,
     );
     let (f, r) = stats(&corr, visible.len());
     (f, r, visible.len())
@@ -765,6 +822,7 @@ mod tests {
             points: lifted,
             normals: Some(vec![[0.0, s, c]; points.len()]),
             capture_normals: Some(vec![[0.0, 0.0, 1.0]; points.len()]),
+            neighbours: OnceLock::new(),
         };
         let fine = Layer::new(0.003, 10, Method::PointToPlane);
         assert!(fine.is_fine());

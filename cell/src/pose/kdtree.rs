@@ -46,6 +46,20 @@ impl KdTree3 {
         Some((r.item as usize, r.distance))
     }
 
+    /// Index and squared distance of the nearest point no farther than `max_d2` (squared), or
+    /// `None` when there is none. A tight bound prunes most of the tree.
+    #[inline]
+    pub fn nearest_within(&self, p: &[f32; 3], max_d2: f32) -> Option<(usize, f32)> {
+        let tree = self.tree.as_ref()?;
+        tree.query(p)
+            .nearest_n::<SquaredEuclidean<f32>>(NonZeroUsize::MIN)
+            .within(max_d2)
+            .execute()
+            .into_iter()
+            .next()
+            .map(|r| (r.item as usize, r.distance))
+    }
+
     /// Up to `k` nearest points, sorted by distance, as (index, squared distance).
     pub fn knn(&self, p: &[f32; 3], k: usize) -> Vec<(usize, f32)> {
         let (Some(tree), Some(k)) = (self.tree.as_ref(), NonZeroUsize::new(k.min(self.len))) else {

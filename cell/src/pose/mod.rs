@@ -25,3 +25,4 @@ pub mod sample;
 pub mod synth;
 pub mod verify;
 pub mod visibility;
+pub mod warm_nn;
