@@ -313,13 +313,13 @@ impl Target {
         })
     }
 
-    /// The normals a layer uses: the capture's in fine layers when there are any, else the
-    /// estimated ones.
     fn neighbour_graph(&self) -> &NeighbourGraph {
         self.neighbours
             .get_or_init(|| NeighbourGraph::new(&self.points, &self.tree))
     }
 
+    /// The normals a layer uses: the capture's in fine layers when there are any, else the
+    /// estimated ones.
     fn normals_for(&self, fine: bool) -> Option<&Vec<[f32; 3]>> {
         match (&self.capture_normals, fine) {
             (Some(n), true) => Some(n),
@@ -447,11 +447,15 @@ fn correspondences(
                     } else {
                         match graph.nearest_from(&target.points, &q, *prev) {
                             Ok((j, d2)) => (j as usize, d2),
-                            // The walk's best bounds the search; beyond `max_distance` no
-                            // neighbour would be accepted, so that bounds it too.
+                            // The walk's best bounds the search (with a hair of margin, in
+                            // case the tree rounds that point's distance up); beyond
+                            // `max_distance` no neighbour would be accepted, so that bounds it
+                            // too.
                             Err((b, bound)) => {
                                 *prev = b;
-                                target.tree.nearest_within(&q, bound.min(max2))?
+                                target
+                                    .tree
+                                    .nearest_within(&q, (bound * (1.0 + 1e-5)).min(max2))?
                             }
                         }
                     };
