@@ -10,6 +10,18 @@ pub mod ply;
 use cell_types::PointCloud;
 use std::path::Path;
 
+/// The frame a file's cloud is in when the file does not say (`# frame …` / `comment frame …`).
+const DEFAULT_FRAME: &str = "camera";
+
+/// The frame name a writer records for `cloud`: its own, or [`DEFAULT_FRAME`] when unnamed.
+fn frame_name(cloud: &PointCloud) -> &str {
+    if cloud.frame.is_empty() {
+        DEFAULT_FRAME
+    } else {
+        &cloud.frame
+    }
+}
+
 /// A file that could not be read or written.
 #[derive(Debug, thiserror::Error)]
 #[error("{path}: {msg}")]

@@ -59,7 +59,7 @@ pub fn parse(bytes: &[u8]) -> Result<PointCloud, String> {
     let mut types: Vec<char> = Vec::new();
     let mut counts: Vec<usize> = Vec::new();
     let (mut width, mut height, mut npoints) = (None::<usize>, None::<usize>, None::<usize>);
-    let mut frame = "camera".to_string();
+    let mut frame = super::DEFAULT_FRAME.to_string();
     let data;
     loop {
         if pos >= bytes.len() {
@@ -326,14 +326,7 @@ pub fn encode(cloud: &PointCloud, kind: DataKind) -> Result<Vec<u8>, String> {
     let has_rgb = cloud.colors.is_some();
     let nf = names.len();
     let mut h = String::from("# .PCD v0.7 - Point Cloud Data file format\n");
-    h += &format!(
-        "# frame {}\n",
-        if cloud.frame.is_empty() {
-            "camera"
-        } else {
-            &cloud.frame
-        }
-    );
+    h += &format!("# frame {}\n", super::frame_name(cloud));
     h += "VERSION 0.7\n";
     h += &format!(
         "FIELDS {}{}\n",

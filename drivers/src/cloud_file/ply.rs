@@ -136,7 +136,7 @@ pub fn parse(bytes: &[u8]) -> Result<PlyData, String> {
     let mut elements: Vec<Element> = Vec::new();
     let mut width: Option<usize> = None;
     let mut height: Option<usize> = None;
-    let mut frame = "camera".to_string();
+    let mut frame = super::DEFAULT_FRAME.to_string();
     let mut n = 1usize;
     loop {
         let line = next_line(&mut pos).ok_or("header has no `end_header` line")?;
@@ -441,14 +441,7 @@ pub fn encode(
         Format::BinaryBigEndian => "format binary_big_endian 1.0\n",
     };
     h += "comment written by cell (https://example.invalid/cell)\n";
-    h += &format!(
-        "comment frame {}\n",
-        if cloud.frame.is_empty() {
-            "camera"
-        } else {
-            &cloud.frame
-        }
-    );
+    h += &format!("comment frame {}\n", super::frame_name(cloud));
     if cloud.height > 1 {
         h += &format!(
             "obj_info width {}\nobj_info height {}\n",
