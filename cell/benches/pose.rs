@@ -203,9 +203,7 @@ fn main() {
     // its first registration; timed apart so the per-registration figure is like for like with
     // Open3D, whose KD-tree build over the target is inside each call.
     let t0 = Instant::now();
-    let _ = scene.target.neighbours.get_or_init(|| {
-        cell::pose::warm_nn::NeighbourGraph::new(&scene.target.points, &scene.target.tree)
-    });
+    let _ = scene.target.neighbour_graph();
     let graph_ms = t0.elapsed().as_secs_f64() * 1e3;
     for _ in 0..reps.min(5) {
         for init in &inits {

@@ -273,8 +273,8 @@ pub struct Target {
     /// ([`Layer::is_fine`]); `None` when the capture had none.
     pub capture_normals: Option<Vec<[f32; 3]>>,
     /// Neighbour graph for warm-started nearest-neighbour search, built on the first
-    /// registration that uses it.
-    pub neighbours: OnceLock<NeighbourGraph>,
+    /// registration that uses it ([`Target::neighbour_graph`]).
+    neighbours: OnceLock<NeighbourGraph>,
 }
 
 impl Target {
@@ -313,7 +313,8 @@ impl Target {
         })
     }
 
-    fn neighbour_graph(&self) -> &NeighbourGraph {
+    /// The scene's neighbour graph for warm-started nearest neighbours, built on first use.
+    pub fn neighbour_graph(&self) -> &NeighbourGraph {
         self.neighbours
             .get_or_init(|| NeighbourGraph::new(&self.points, &self.tree))
     }
