@@ -174,3 +174,49 @@ fn crop_takes_negative_comma_separated_corners_and_rejects_bad_boxes() {
         assert!(err.contains("--crop"), "{bad}: {err}");
     }
 }
+
+#[test]
+fn intrinsics_bound_the_view_and_bad_ones_are_refused() {
+    let (model, scene, truth) = fixture("intrinsics");
+    // The fixture's camera, as `cell sim render` writes intrinsics.json; the scene cloud is
+    // ordered, so the image size may be left out.
+    let k = synth::SceneOptions::default().intrinsics;
+    let good = tmp("intrinsics-good.json");
+    std::fs::write(&good, serde_json::to_string(&k).unwrap()).unwrap();
+    let good = good.to_string_lossy().to_string();
+    let (doc, dt, dr) = localized(
+        &localize_args(&model, &scene, None, &["--intrinsics", &good]),
+        &truth,
+    );
+    check_shape(&doc);
+    assert!(dt < 0.0005 && dr < 0.1f64.to_radians(), "{dt} {dr}");
+    for (name, text, what) in [
+        (
+            "intrinsics-fx.json",
+            r#"{"fx":0,"fy":600,"cx":319.5,"cy":239.5}"#,
+            "fx must be positive",
+        ),
+        (
+            "intrinsics-field.json",
+            r#"{"fx":600,"cy":239.5}"#,
+            "not intrinsics",
+        ),
+        (
+            "intrinsics-size.json",
+            r#"{"fx":600,"fy":600,"cx":319.5,"cy":239.5,"width":0,"height":480}"#,
+            "width and height",
+        ),
+    ] {
+        let path = tmp(name);
+        std::fs::write(&path, text).unwrap();
+        let path = path.to_string_lossy().to_string();
+        let (code, _, err) = run(&localize_args(
+            &model,
+            &scene,
+            None,
+            &["--intrinsics", &path],
+        ));
+        assert_eq!(code, 1, "{name}: {err}");
+        assert!(err.contains(name) && err.contains(what), "{name}: {err}");
+    }
+}

@@ -11,8 +11,9 @@ use crate::pose::io;
 use crate::pose::localize::{localize, prepare_scene, Part, PartConfig, SceneConfig};
 use crate::pose::normals::estimate_normals;
 use crate::pose::verify::Verdict;
+use crate::pose::visibility::with_image_size;
 use anyhow::{bail, Context};
-use cell_types::Pose;
+use cell_types::{Intrinsics, Pose};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
@@ -46,9 +47,44 @@ pub struct LocalizeArgs {
     /// Sensor pose T_scene_camera (pose file); identity (scene in the camera frame) without it.
     #[arg(long)]
     pub camera_pose: Option<PathBuf>,
+    /// The sensor's intrinsics (JSON: fx, fy, cx, cy, distortion, width, height, as `cell sim
+    /// render` writes them; width and height may come from an ordered scene cloud): model
+    /// points outside its image are not visible. Without it the field of view is unbounded,
+    /// which pulls a part larger than the view toward the view's middle.
+    #[arg(long)]
+    pub intrinsics: Option<PathBuf>,
     /// Per-part thresholds and settings (JSON object of PartConfig fields: thresholds, global...).
     #[arg(long)]
     pub part_config: Option<PathBuf>,
+}
+
+/// The intrinsics file `path`, with the image size of `cloud` where the file has none.
+fn read_intrinsics(path: &Path, cloud: &cell_types::PointCloud) -> anyhow::Result<Intrinsics> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let k: Intrinsics = serde_json::from_str(&text)
+        .with_context(|| format!("{}: not intrinsics (fx, fy, cx, cy, ...)", path.display()))?;
+    for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
+        if !(v.is_finite() && v > 0.0) {
+            anyhow::bail!(
+                "{}: {name} must be positive and finite, got {v}",
+                path.display()
+            );
+        }
+    }
+    for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
+        if !v.is_finite() {
+            anyhow::bail!("{}: {name} must be finite, got {v}", path.display());
+        }
+    }
+    if let Some(d) = k.distortion.iter().find(|d| !d.is_finite()) {
+        anyhow::bail!("{}: distortion must be finite, got {d}", path.display());
+    }
+    let k = with_image_size(&k, cloud);
+    if k.width.unwrap_or(1) == 0 || k.height.unwrap_or(1) == 0 {
+        anyhow::bail!("{}: width and height must be positive", path.display());
+    }
+    Ok(k)
 }
 
 fn read_pose(path: &Path) -> anyhow::Result<Pose> {
@@ -164,6 +200,9 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
     }
     if let Some(p) = &args.camera_pose {
         scfg.view.t_scene_camera = read_pose(p)?.0;
+    }
+    if let Some(p) = &args.intrinsics {
+        scfg.view.image = Some(read_intrinsics(p, &scene_cloud)?);
     }
     let scene =
         prepare_scene(&scene_cloud, &scfg).with_context(|| format!("{}", args.scene.display()))?;

@@ -7,8 +7,9 @@ use crate::pose::icp::{default_layers, Layer, Method};
 use crate::pose::io;
 use crate::pose::localize::{localize, prepare_scene, Part, PartConfig, SceneConfig};
 use crate::pose::verify::Verdict;
+use crate::pose::visibility::with_image_size;
 use cell_types::cell::CellDescription;
-use cell_types::PointCloud;
+use cell_types::{Intrinsics, PointCloud};
 use nalgebra::{Isometry3, Point3, Vector3};
 
 /// The localization model of a part of the cell: its mesh sampled at diagonal / 250 (at least
@@ -120,11 +121,14 @@ pub enum NotLocated {
     Error(String),
 }
 
-/// Localize `part` in `cloud` (camera frame) seen from `t_base_camera`, cropped to `crop`
-/// (`base_link`, min and max corners) when given.
+/// Localize `part` in `cloud` (camera frame) seen from `t_base_camera` by a sensor with
+/// `intrinsics` (its field of view bounds which model points can be seen; an image size it
+/// lacks is taken from an ordered cloud), cropped to `crop` (`base_link`, min and max corners)
+/// when given.
 pub fn locate(
     part: &Part,
     cloud: &PointCloud,
+    intrinsics: Option<&Intrinsics>,
     t_base_camera: &Isometry3<f64>,
     crop: Option<([f64; 3], [f64; 3])>,
 ) -> Result<Located, NotLocated> {
@@ -134,6 +138,7 @@ pub fn locate(
         ..Default::default()
     };
     cfg.view.t_scene_camera = *t_base_camera;
+    cfg.view.image = intrinsics.map(|k| with_image_size(k, cloud));
     cfg.crop = crop.map(|(lo, hi)| CropBox::aligned(lo, hi));
     let scene =
         prepare_scene(&base_cloud, &cfg).map_err(|e| NotLocated::EmptyScene(e.to_string()))?;

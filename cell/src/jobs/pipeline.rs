@@ -664,10 +664,17 @@ async fn stages<P: FnMut(&Progress)>(
         let model = rt.part_model(part).map_err(JobError::Program)?;
         let frame = cap.frame.clone();
         let crop = req.crop.map(|c| ([c[0], c[1], c[2]], [c[3], c[4], c[5]]));
-        let res =
-            tokio::task::spawn_blocking(move || locate(&model, &frame.cloud, &t_base_camera, crop))
-                .await
-                .map_err(|e| JobError::Program(format!("localize task: {e}")))?;
+        let res = tokio::task::spawn_blocking(move || {
+            locate(
+                &model,
+                &frame.cloud,
+                Some(&frame.intrinsics),
+                &t_base_camera,
+                crop,
+            )
+        })
+        .await
+        .map_err(|e| JobError::Program(format!("localize task: {e}")))?;
         let loc = res.map_err(|e| JobError::PartNotFound {
             part: part.clone(),
             reason: match e {

@@ -1,7 +1,9 @@
-//! Which model points the sensor can see at a given pose: the normal must face the camera and the
-//! point must be the front-most surface along its line of sight (a z-buffer over the points, in
-//! angular bins the size of about two sample spacings at the point's depth).
+//! Which model points the sensor can see at a given pose: the point must project into the image
+//! (when the sensor's intrinsics and image size are known), the normal must face the camera and
+//! the point must be the front-most surface along its line of sight (a z-buffer over the points,
+//! in angular bins the size of about two sample spacings at the point's depth).
 
+use cell_types::Intrinsics;
 use nalgebra::{Isometry3, Point3, Vector3};
 use rayon::prelude::*;
 use std::collections::HashMap;
@@ -17,6 +19,12 @@ pub struct View {
     /// A point is hidden when it lies more than this (m) behind the front-most point of its bin;
     /// `None` picks three sample spacings.
     pub depth_tolerance: Option<f64>,
+    /// The sensor's intrinsics with its image size: model points projecting outside the image
+    /// are not visible. Without it (or without a width and height) the field of view is
+    /// unbounded. A part larger than the view (the 1 m door seen from 0.65 m) needs it: its
+    /// points beyond the image edge would otherwise pair with the scene's points along that
+    /// edge in the wide ICP layers and pull the part toward the middle of the view.
+    pub image: Option<Intrinsics>,
 }
 
 impl Default for View {
@@ -25,6 +33,7 @@ impl Default for View {
             t_scene_camera: Isometry3::identity(),
             bin: None,
             depth_tolerance: None,
+            image: None,
         }
     }
 }
@@ -37,6 +46,16 @@ impl View {
     }
 }
 
+/// `k` with the image size of `cloud` where `k` has none and the cloud is ordered.
+pub fn with_image_size(k: &Intrinsics, cloud: &cell_types::PointCloud) -> Intrinsics {
+    let mut k = k.clone();
+    if cloud.height > 1 && cloud.width * cloud.height == cloud.len() {
+        k.width = k.width.or(u32::try_from(cloud.width).ok());
+        k.height = k.height.or(u32::try_from(cloud.height).ok());
+    }
+    k
+}
+
 /// Indices of the model points (with normals `normals`, frame `model`) visible from `view` when
 /// the model sits at `t_scene_model`. `spacing` is the model's mean sample spacing (m).
 pub fn visible_points(
@@ -47,6 +66,24 @@ pub fn visible_points(
     view: &View,
 ) -> Vec<usize> {
     let t_camera_model = view.t_scene_camera.inverse() * t_scene_model;
+    let image = view.image.as_ref().and_then(|k| {
+        let (w, h) = (k.width?, k.height?);
+        Some((k, w as f64 - 0.5, h as f64 - 0.5))
+    });
+    // Far outside the view a radial distortion polynomial can fold back into the image, so
+    // the undistorted projection must also lie near it (a quarter of the image beyond).
+    let in_image = |pc: &Point3<f64>| match image {
+        None => true,
+        Some((k, u_max, v_max)) => {
+            let (u0, v0) = (k.fx * pc.x / pc.z + k.cx, k.fy * pc.y / pc.z + k.cy);
+            let near = |c: f64, max: f64| (-0.25 * max..=1.25 * max).contains(&c);
+            near(u0, u_max)
+                && near(v0, v_max)
+                && k.project([pc.x, pc.y, pc.z]).is_some_and(|[u, v]| {
+                    (-0.5..=u_max).contains(&u) && (-0.5..=v_max).contains(&v)
+                })
+        }
+    };
     // Facing test in the camera frame: the normal points toward the camera origin.
     let cam: Vec<Option<Vector3<f64>>> = points
         .par_iter()
@@ -54,7 +91,7 @@ pub fn visible_points(
         .map(|(p, n)| {
             let pc = t_camera_model * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
             let nc = t_camera_model.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
-            (pc.z > 1e-6 && nc.dot(&pc.coords) < 0.0).then_some(pc.coords)
+            (pc.z > 1e-6 && nc.dot(&pc.coords) < 0.0 && in_image(&pc)).then_some(pc.coords)
         })
         .collect();
     let facing: Vec<usize> = (0..points.len()).filter(|&i| cam[i].is_some()).collect();
