@@ -235,19 +235,7 @@ impl Model {
         if points.is_empty() {
             return Err(IcpError::Empty("model"));
         }
-        let tree = KdTree3::new(&points);
-        let step = (points.len() / 2000).max(1);
-        let probe: Vec<f64> = points
-            .iter()
-            .step_by(step)
-            .map(|p| {
-                tree.knn(p, 2)
-                    .get(1)
-                    .map(|r| (r.1 as f64).sqrt())
-                    .unwrap_or(0.0)
-            })
-            .collect();
-        let spacing = (probe.iter().sum::<f64>() / probe.len() as f64).max(1e-6);
+        let spacing = mean_spacing(&points, &KdTree3::new(&points));
         Ok(Model {
             points,
             normals: nrm,
@@ -264,9 +252,28 @@ impl Model {
     }
 }
 
+/// Mean nearest-neighbour distance (m) over at most about 2000 evenly strided points.
+fn mean_spacing(points: &[[f32; 3]], tree: &KdTree3) -> f64 {
+    let step = (points.len() / 2000).max(1);
+    let probe: Vec<f64> = points
+        .iter()
+        .step_by(step)
+        .map(|p| {
+            tree.knn(p, 2)
+                .get(1)
+                .map(|r| (r.1 as f64).sqrt())
+                .unwrap_or(0.0)
+        })
+        .collect();
+    (probe.iter().sum::<f64>() / probe.len().max(1) as f64).max(1e-6)
+}
+
 /// The scene: points, normals (for point-to-plane and GICP) and a KD-tree over the points.
 pub struct Target {
     pub points: Vec<[f32; 3]>,
+    /// Mean nearest-neighbour distance between the points (m): about the voxel edge of a
+    /// downsampled capture.
+    pub spacing: f64,
     pub normals: Option<Vec<[f32; 3]>>,
     pub tree: KdTree3,
     /// The capture's own normals (the sensor's, averaged per voxel), for fine layers
@@ -305,6 +312,7 @@ impl Target {
             .map(|n| keep.iter().map(|&i| n[i]).collect());
         let tree = KdTree3::new(&points);
         Ok(Target {
+            spacing: mean_spacing(&points, &tree),
             points,
             normals,
             tree,
@@ -825,6 +833,7 @@ mod tests {
         let target = Target {
             tree: KdTree3::new(&lifted),
             points: lifted,
+            spacing: model.spacing,
             normals: Some(vec![[0.0, s, c]; points.len()]),
             capture_normals: Some(vec![[0.0, 0.0, 1.0]; points.len()]),
             neighbours: OnceLock::new(),

@@ -90,6 +90,9 @@ impl Verdict {
     }
 }
 
+/// How far (in scene spacings) the nearest-point search of the inlier test reaches.
+const SPACING_REACH: f64 = 1.0;
+
 /// Score `model` at `t_scene_model` against `target` (no free-space check).
 pub fn score(
     model: &Model,
@@ -112,7 +115,18 @@ pub fn score_with_depth(
     depth: Option<&DepthMap>,
 ) -> Score {
     let visible = model.visible(t_scene_model, view);
-    let d2max = (th.inlier_distance * th.inlier_distance) as f32;
+    // A model point on the measured surface is up to about one scene spacing from the nearest
+    // point of a voxel-downsampled scene (4.9 mm for the 1 m door), whatever the accuracy of the
+    // pose: the search reaches that far, and the distance that decides is the one off the
+    // scene's surface (along its normal), within `inlier_distance`. Without normals it is the
+    // point-to-point distance within `inlier_distance`.
+    let normals = target.normals.as_ref().or(target.capture_normals.as_ref());
+    let reach = match normals {
+        Some(_) => th.inlier_distance.max(SPACING_REACH * target.spacing),
+        None => th.inlier_distance,
+    };
+    let d2max = (reach * reach) as f32;
+    let off_max2 = th.inlier_distance * th.inlier_distance;
     // (hits, sum of squared distances, occluded, in free space, unmeasured)
     let (hits, sum, occluded, free, unmeasured) = visible
         .par_iter()
@@ -120,7 +134,21 @@ pub fn score_with_depth(
             let p = model.points[i];
             let q = t_scene_model * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
             let hit = match target.tree.nearest(&[q.x as f32, q.y as f32, q.z as f32]) {
-                Some((_, d2)) if d2 <= d2max => Some(d2 as f64),
+                Some((j, d2)) if d2 <= d2max => match normals {
+                    Some(n) => {
+                        let (s, n) = (target.points[j], n[j]);
+                        let off: f64 = (0..3)
+                            .map(|k| (q[k] - s[k] as f64) * n[k] as f64)
+                            .sum::<f64>();
+                        let off2 = if off.is_finite() {
+                            off * off
+                        } else {
+                            d2 as f64
+                        };
+                        (off2 <= off_max2).then_some(off2)
+                    }
+                    None => Some(d2 as f64),
+                },
                 _ => None,
             };
             let state = match (hit, depth) {
