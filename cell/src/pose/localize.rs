@@ -14,6 +14,7 @@ use super::normals::estimate_normals;
 use super::planar::PlanarPart;
 use super::ppf::{self, PpfModel};
 use super::sample::{sample_surface_spacing, SampleError};
+use super::slide;
 use super::verify::{accept, decide, score_with_depth, Score, Thresholds, Verdict};
 use super::visibility::View;
 use cell_types::PointCloud;
@@ -72,11 +73,47 @@ pub struct PreparedScene {
     /// The measured depth along each ray, from the whole (uncropped) capture: the free-space
     /// evidence for verification.
     pub depth: DepthMap,
+    /// The cropped capture thinned by a stride to at most [`SURFACE_SAMPLE`] points, not
+    /// averaged: measured surface points, for the search along motions ICP cannot see
+    /// ([`slide`]). A voxel's centroid at the end of a surface lies inside it by up to half a
+    /// voxel (1.2 mm on average at the door's 4.9 mm), which that search, set by the end of the
+    /// surface, would take for a shift.
+    pub surface: Target,
 }
 
-/// The depth map of a raw capture, bins about 2.5 voxels wide at the mean range. Clouds over
-/// 400 k points are thinned by a stride first (the bins stay wider than the thinned spacing).
+/// Most points in [`PreparedScene::surface`].
+pub const SURFACE_SAMPLE: usize = 40_000;
+
+/// `cloud`'s valid points thinned by a stride to at most [`SURFACE_SAMPLE`].
+fn surface_sample(cloud: &PointCloud) -> Result<Target, LocalizeError> {
+    let stride = cloud.len().div_ceil(SURFACE_SAMPLE).max(1);
+    let pts: Vec<[f32; 3]> = cloud
+        .points
+        .iter()
+        .step_by(stride)
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .copied()
+        .collect();
+    Ok(Target::from_cloud(&PointCloud::unordered(
+        pts,
+        cloud.frame.clone(),
+    ))?)
+}
+
+/// The depth map of a raw capture.
+///
+/// An ordered capture (width × height = its points) is thinned to every k-th row and column
+/// (at most about 400 k points) and binned at 2.5 of its own thinned pixel pitch, measured
+/// along its rows: the bins follow what the sensor resolved, not the ICP voxel. Bins tied to a
+/// coarse voxel (4.9 mm for the 1 m door) were 25 mm wide at 0.65 m, and on a surface seen at
+/// 40° the nearest range in such a bin lies 15-20 mm in front of its far half, which then read
+/// as occluded at the true pose. An unordered cloud, which has no pixel pitch, is thinned by a
+/// stride and binned at 2.5 voxels at its mean range.
 pub fn depth_map(cloud: &PointCloud, view: &View, voxel: f64) -> DepthMap {
+    let t_camera_scene = view.t_scene_camera.inverse();
+    if let Some((pts, pitch)) = ordered_thinned(cloud, &t_camera_scene) {
+        return DepthMap::new(&pts, view, 2.5 * pitch);
+    }
     let stride = cloud.len().div_ceil(400_000).max(1);
     let pts: Vec<[f32; 3]> = cloud
         .points
@@ -85,7 +122,6 @@ pub fn depth_map(cloud: &PointCloud, view: &View, voxel: f64) -> DepthMap {
         .filter(|p| p.iter().all(|v| v.is_finite()))
         .copied()
         .collect();
-    let t_camera_scene = view.t_scene_camera.inverse();
     let probe = (pts.len() / 1000).max(1);
     let (sum, n) = pts.iter().step_by(probe).fold((0.0, 0usize), |(s, n), p| {
         let c = t_camera_scene * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
@@ -100,6 +136,52 @@ pub fn depth_map(cloud: &PointCloud, view: &View, voxel: f64) -> DepthMap {
     )
 }
 
+/// An ordered capture's valid points on every k-th row and column (k chosen so that at most
+/// about 400 k pixels are read), and the median pitch between neighbouring kept pixels of a row
+/// in normalised image coordinates (camera frame). `None` for an unordered cloud or one with
+/// too few neighbouring valid pixels to measure a pitch.
+fn ordered_thinned(
+    cloud: &PointCloud,
+    t_camera_scene: &Isometry3<f64>,
+) -> Option<(Vec<[f32; 3]>, f64)> {
+    let (w, h) = (cloud.width, cloud.height);
+    if h < 2 || w < 2 || w.checked_mul(h) != Some(cloud.len()) {
+        return None;
+    }
+    let k = ((cloud.len() as f64 / 400_000.0).sqrt().ceil() as usize).max(1);
+    let valid = |p: &[f32; 3]| p.iter().all(|v| v.is_finite());
+    let normalised = |p: &[f32; 3]| {
+        let c = t_camera_scene * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+        (c.z > 1e-6).then(|| (c.x / c.z, c.y / c.z))
+    };
+    let mut pts = Vec::with_capacity((w / k + 1) * (h / k + 1));
+    let mut pitches = Vec::new();
+    let probe_rows = (h / k / 64).max(1);
+    for (r, row) in cloud.points.chunks_exact(w).step_by(k).enumerate() {
+        let mut previous: Option<(f64, f64)> = None;
+        for p in row.iter().step_by(k) {
+            if !valid(p) {
+                previous = None;
+                continue;
+            }
+            pts.push(*p);
+            if r % probe_rows == 0 {
+                let here = normalised(p);
+                if let (Some(a), Some(b)) = (previous, here) {
+                    pitches.push((a.0 - b.0).hypot(a.1 - b.1));
+                }
+                previous = here;
+            }
+        }
+    }
+    if pitches.len() < 16 {
+        return None;
+    }
+    let mid = pitches.len() / 2;
+    let pitch = *pitches.select_nth_unstable_by(mid, f64::total_cmp).1;
+    (pitch.is_finite() && pitch > 0.0).then_some((pts, pitch))
+}
+
 /// Crop, clean, downsample and estimate normals.
 pub fn prepare_scene(
     cloud: &PointCloud,
@@ -112,6 +194,7 @@ pub fn prepare_scene(
     if c.is_empty() {
         return Err(LocalizeError::EmptyScene);
     }
+    let surface = surface_sample(&c)?;
     if cfg.voxel > 0.0 {
         c = filter::voxel_downsample(&c, cfg.voxel);
     }
@@ -142,6 +225,7 @@ pub fn prepare_scene(
         target,
         view: cfg.view.clone(),
         depth: depth_map(cloud, &cfg.view, cfg.voxel),
+        surface,
     })
 }
 
@@ -273,9 +357,9 @@ impl Part {
     }
 }
 
-/// Bounding-box diagonal of a model (m).
-fn model_diameter(model: &Model) -> f64 {
-    let (lo, hi) = model.points.iter().fold(
+/// Bounding box (min and max corners) of a model's points.
+fn model_bounds(model: &Model) -> ([f32; 3], [f32; 3]) {
+    model.points.iter().fold(
         ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]),
         |(mut lo, mut hi), p| {
             for k in 0..3 {
@@ -284,7 +368,12 @@ fn model_diameter(model: &Model) -> f64 {
             }
             (lo, hi)
         },
-    );
+    )
+}
+
+/// Bounding-box diagonal of a model (m).
+fn model_diameter(model: &Model) -> f64 {
+    let (lo, hi) = model_bounds(model);
     (0..3)
         .map(|k| ((hi[k] - lo[k]) as f64).powi(2))
         .sum::<f64>()
@@ -292,6 +381,16 @@ fn model_diameter(model: &Model) -> f64 {
 }
 
 impl Part {
+    /// The centre of the model's bounding box (frame `part`).
+    pub fn centre(&self) -> nalgebra::Point3<f64> {
+        let (lo, hi) = model_bounds(&self.model);
+        nalgebra::Point3::new(
+            0.5 * (lo[0] + hi[0]) as f64,
+            0.5 * (lo[1] + hi[1]) as f64,
+            0.5 * (lo[2] + hi[2]) as f64,
+        )
+    }
+
     /// Bounding-box diagonal of the model (m).
     pub fn diameter(&self) -> f64 {
         model_diameter(&self.model)
@@ -440,10 +539,31 @@ fn refine_into(
                 Err(e) => return Err(e.into()),
             }
         }
+        if let Some((t, sc, layers)) = refine_one(part, scene, &start)? {
+            reports.extend(layers);
+            out.push((t, sc, reports));
+        }
+    }
+    Ok(())
+}
+
+/// The part's layers from `start`, then, when the pose leaves a motion unobserved by ICP (the
+/// door's slide along its axis), the search along it ([`slide`]) and the layers again from
+/// its best pose; scored with the free-space evidence. The searched pose replaces the first
+/// only when it agrees better with the scene and verifies no worse. `None` when ICP finds too
+/// few correspondences.
+fn refine_one(
+    part: &Part,
+    scene: &PreparedScene,
+    start: &Isometry3<f64>,
+) -> Result<Option<Candidate>, LocalizeError> {
+    let conv = Convergence::default();
+    let th = &part.config.thresholds;
+    let run = |from: &Isometry3<f64>| -> Result<Option<Candidate>, LocalizeError> {
         match register(
             &part.model,
             &scene.target,
-            &start,
+            from,
             &part.config.layers,
             &conv,
             Some(&scene.view),
@@ -453,19 +573,89 @@ fn refine_into(
                     &part.model,
                     &scene.target,
                     &r.t_scene_model,
-                    &part.config.thresholds,
+                    th,
                     Some(&scene.view),
                     Some(&scene.depth),
                 );
-                reports.extend(r.layers);
-                out.push((r.t_scene_model, sc, reports));
+                Ok(Some((r.t_scene_model, sc, r.layers)))
             }
-            Err(IcpError::TooFewCorrespondences { .. }) => {}
-            Err(e) => return Err(e.into()),
+            Err(IcpError::TooFewCorrespondences { .. }) => Ok(None),
+            Err(e) => Err(e.into()),
+        }
+    };
+    let Some(first) = run(start)? else {
+        return Ok(None);
+    };
+    let search = |t: &Isometry3<f64>, wide: bool| {
+        slide::search_weak_motion(
+            &part.model,
+            &scene.target,
+            &scene.surface,
+            t,
+            &scene.view,
+            if wide {
+                slide::Range::Wide(0.5 * part.diameter())
+            } else {
+                slide::Range::Narrow
+            },
+            th.inlier_distance,
+        )
+    };
+    // A pose with its surface in measured free space is wrong along an observed motion, which
+    // no search along an unobserved one mends.
+    if first.1.free_space > th.max_free_space {
+        return Ok(Some(first));
+    }
+    let Some(found) = search(&first.0, true) else {
+        return Ok(Some(first));
+    };
+    // A searched pose far from the first goes through the layers again, which settle the
+    // observed motions; they leave the weak one where they found it or drift along it a
+    // little (4 mm for the door from its true pose), so a last narrow search sets it.
+    // Only a gross slide (more than two sample spacings at the model's centre) is taken: on
+    // a part ICP does constrain (the box; the plate by its walls) the agreement's optimum lies
+    // a few tenths of a millimetre from ICP's, which is the better one there.
+    let centre = part.centre();
+    let moved = (found.t_scene_model * centre - first.0 * centre).norm();
+    let mut slid = if found.agreement_after >= found.agreement_before + SLIDE_GAIN
+        && moved > 2.0 * part.model.spacing
+    {
+        match run(&found.t_scene_model)? {
+            Some(c) => c,
+            None => return Ok(Some(first)),
+        }
+    } else {
+        first.clone()
+    };
+    if let Some(last) = search(&slid.0, false) {
+        if last.agreement_after >= last.agreement_before + NARROW_GAIN {
+            slid.0 = last.t_scene_model;
+            slid.1 = score_with_depth(
+                &part.model,
+                &scene.target,
+                &slid.0,
+                th,
+                Some(&scene.view),
+                Some(&scene.depth),
+            );
         }
     }
-    Ok(())
+    if slid.1.fitness >= first.1.fitness - 0.02 && slid.1.free_space <= first.1.free_space + 0.01 {
+        Ok(Some(slid))
+    } else {
+        Ok(Some(first))
+    }
 }
+
+/// The least gain in agreement ([`slide::SlideSearch`], at most 2) for which a searched pose
+/// goes through the layers again.
+const SLIDE_GAIN: f64 = 0.01;
+
+/// The least gain in agreement for which the last narrow search moves the pose the layers
+/// left. The agreement is bumpy at a tenth of a millimetre, while ICP on a part with a few
+/// walls (the plate seen from above) is more accurate than that; a drift of millimetres (the
+/// door's 4 mm along its axis) gains about 3·10⁻³.
+const NARROW_GAIN: f64 = 1e-3;
 
 /// Verify the candidates against the part's thresholds and pick the result.
 fn conclude(
@@ -619,6 +809,7 @@ pub fn localize_all(
     let mut cloud = scene.cloud.clone();
     // One per point of `cloud`: the target holds every point of the prepared cloud.
     let mut capture_normals = scene.target.capture_normals.clone();
+    let mut surface = scene.surface.points.clone();
     let mut out: Vec<Detection> = Vec::new();
     let mut in_play = vec![max_instances > 0; parts.len()];
     loop {
@@ -630,6 +821,10 @@ pub fn localize_all(
             cloud: cloud.clone(),
             view: scene.view.clone(),
             depth: scene.depth.clone(),
+            surface: Target::from_cloud(&PointCloud::unordered(
+                surface.clone(),
+                cloud.frame.clone(),
+            ))?,
         };
         let mut best: Option<(usize, Localization)> = None;
         for (pi, part) in parts.iter().enumerate() {
@@ -662,6 +857,19 @@ pub fn localize_all(
         for i in explained {
             keep[i] = false;
         }
+        let mut keep_surface = vec![true; surface.len()];
+        for i in super::icp::explained_target_points(
+            &part.model,
+            &current.surface,
+            &loc.t_scene_model,
+            2.0 * part.config.thresholds.inlier_distance,
+        ) {
+            keep_surface[i] = false;
+        }
+        surface = (0..surface.len())
+            .filter(|&i| keep_surface[i])
+            .map(|i| surface[i])
+            .collect();
         let idx: Vec<usize> = (0..cloud.len()).filter(|&i| keep[i]).collect();
         cloud = filter::select(&cloud, &idx);
         capture_normals = capture_normals.map(|n| idx.iter().map(|&i| n[i]).collect());

@@ -22,6 +22,7 @@ pub mod normals;
 pub mod planar;
 pub mod ppf;
 pub mod sample;
+pub mod slide;
 pub mod synth;
 pub mod verify;
 pub mod visibility;

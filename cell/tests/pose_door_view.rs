@@ -1,0 +1,73 @@
+//! The 1 m door of the demo cell, seen from the demo's capture view at seed 3 (0.65 m away, its
+//! near edge and both rims outside the image): the job's localize stage finds it from global
+//! registration within the pose bar. Its skin is a cylinder patch, which slides freely along
+//! the cylinder's axis under point-to-plane ICP; only the far edge, with nothing measured past
+//! it, says where it stops (`cell::pose::slide`).
+
+use cell::jobs::localize::{build_part, locate};
+use cell::pose::metrics::pose_error;
+use cell_types::cell::CellDescription;
+use sim::cell::GroundTruth;
+use sim::sensors::SimSensorDevice;
+use sim::world::World;
+use std::path::Path;
+use std::sync::{Arc, Mutex};
+
+/// The joints `cell demo --seed 3` captures the door from (its capture-view planner's choice).
+const CAPTURE_Q: [f64; 6] = [
+    -1.768694347227064,
+    -1.0019659586318088,
+    0.5055933651543212,
+    -1.4936822955849811,
+    -1.4893319312104984,
+    -0.18066727693924767,
+];
+
+/// The demo's work volume of the door at seed 3 (`base_link` min and max corners).
+const CROP: ([f64; 3], [f64; 3]) = (
+    [
+        -0.5802316909328797,
+        -1.4979462112225408,
+        -0.04562079668045044,
+    ],
+    [0.5802316909328797, -0.6020537887774594, 0.10357309969514608],
+);
+
+#[test]
+fn the_door_larger_than_the_view_is_found_within_the_bar() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
+    let cell = CellDescription::load(&path).unwrap();
+    let mut world = World::new(&cell, Some(3)).unwrap();
+    world.set_joint_targets(&CAPTURE_Q).unwrap();
+    world.step(0.0);
+    let truth = GroundTruth::of(&world);
+    let t_base_part = *truth.parts["door"].iso();
+    let t_base_camera = *truth.sensors["zivid"].t_base_camera.iso();
+    let world = Arc::new(Mutex::new(world));
+    let mut zivid = SimSensorDevice::new(world, "zivid", None).unwrap();
+    let (capture, _) = zivid.render_capture().unwrap();
+
+    let part = build_part(&cell, "door").unwrap();
+    let found = locate(
+        &part,
+        &capture.cloud,
+        Some(&capture.intrinsics),
+        &t_base_camera,
+        Some(CROP),
+    )
+    .unwrap_or_else(|e| panic!("door not located: {e:?}"));
+    let (dt, dr) = pose_error(found.t_base_part.iso(), &t_base_part);
+    eprintln!(
+        "door: {:.3} mm / {:.4} deg, fitness {:.3}, {} hypotheses",
+        dt * 1e3,
+        dr.to_degrees(),
+        found.fitness,
+        found.hypotheses
+    );
+    assert!(
+        dt <= 0.0005 && dr.to_degrees() <= 0.1,
+        "door {:.3} mm / {:.4} deg from the truth (bar 0.5 mm / 0.1 deg)",
+        dt * 1e3,
+        dr.to_degrees()
+    );
+}
