@@ -15,6 +15,12 @@ import math
 THETA = math.radians(45.0)
 STANDOFF = 0.10
 HOME = [0.0, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
+# The door's edge passes tilt the gun 30° (not 45°) and go there through DOOR_READY (the HOME
+# wrist, turned toward the door cart): from HOME straight to the first pass the forearm swept
+# through the flange camera, and at 45° the wrist folded onto it near the pass ends. Checked
+# with `cell check` at the [sim] spread's 12 extremes (±30 mm, yaw 0 / ±0.1 rad): all valid.
+DOOR_THETA = math.radians(30.0)
+DOOR_READY = [-1.5708, -1.5708, 1.5708, -1.5708, -1.5708, 0.0]
 # quaternion [x, y, z, w] of Ry(-THETA) Rx(pi)
 QUAT = [math.cos(THETA / 2), 0.0, math.sin(THETA / 2), 0.0]
 
@@ -62,18 +68,19 @@ def program(name, part, top, xs, ys, speed):
 
 def door_edge():
     """Door (docs/parts.md): bent about y, R = 2 m inner skin, 12 mm skin, z outward, y up the
-    height (+y toward the robot on the demo cart). The spray direction is tilted THETA from the
-    surface normal toward -y (away from the robot): z_tcp = (0, -sin, -cos), x_tcp along the
-    width, so R = Rx(pi - THETA)."""
+    height (+y toward the robot on the demo cart). The spray direction is tilted DOOR_THETA from
+    the surface normal toward -y (away from the robot): z_tcp = (0, -sin, -cos), x_tcp along the
+    width, so R = Rx(pi - DOOR_THETA)."""
     r_in, skin = 2.0, 0.012
     ro = r_in + skin
-    a = (math.pi - THETA) / 2
+    a = (math.pi - DOOR_THETA) / 2
     quat = [math.sin(a), 0.0, 0.0, math.cos(a)]
 
     def p(arc, y):
         phi = arc / ro
         s = [ro * math.sin(phi), y, ro * math.cos(phi) - r_in]
-        return [s[0], s[1] + STANDOFF * math.sin(THETA), s[2] + STANDOFF * math.cos(THETA)]
+        return [s[0], s[1] + STANDOFF * math.sin(DOOR_THETA),
+                s[2] + STANDOFF * math.cos(DOOR_THETA)]
 
     def ps(v):
         return "{ translation = [%.6f, %.6f, %.6f], rotation = [%.6f, %.6f, %.6f, %.6f] }" % (
@@ -88,6 +95,7 @@ def door_edge():
 
     passes = [(0.30, -0.25, 0.25), (0.25, 0.25, -0.25)]
     step("movej", [f"joints = {HOME}", "speed = 1.0", "acceleration = 1.4"])
+    step("movej", [f"joints = {DOOR_READY}", "speed = 1.0", "acceleration = 1.4"])
     y0, a0, _ = passes[0]
     first = p(a0, y0)
     step("movej", [f"pose = {ps([first[0], first[1], first[2] + 0.05])}", "speed = 1.0",
