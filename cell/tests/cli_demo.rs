@@ -7,7 +7,7 @@ use serde_json::Value;
 use support::{run, scratch};
 
 #[test]
-#[ignore = "bars not met yet (2026-12-17 18:30 UTC, seed 3, test profile): calibration 0.014 mm / 0.004 deg, the box (0.037 mm / 0.009 deg, path 0.25 mm) and the plate (0.17 mm / 0.014 deg, path 0.25 mm) meet them; the door is not found (fitness 0.52 < 0.6): at its 4.9 mm voxels the 2 mm point-to-point inlier test explains about half of a correct pose, and ICP slides it along its length, whose near edge is out of view; run with --ignored"]
+#[ignore = "bars not met yet (2026-12-18 01:15 UTC, seed 3, release): calibration 0.014 mm / 0.004 deg, the box (0.037 mm / 0.009 deg, path 0.07 mm) and the plate (0.17 mm / 0.016 deg, path 0.22 mm) meet them; the door is found and executed but located 0.97 mm / 0.004 deg off (path 0.99 mm): its position along the cylinder axis of its skin is set only by the far edge, found to about a millimetre; run with --ignored"]
 fn demo_meets_every_bar_and_writes_its_artifacts() {
     let out = scratch("cli_demo", "out");
     let _ = std::fs::remove_dir_all(&out);

@@ -7,7 +7,7 @@
 use cell::demo::{run, DemoOptions, BAR_PATH_MM};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "not met yet (2026-12-17 18:55 UTC, test profile): the box and the plate are located and executed at seeds 11-13, but the plate at seed 12 follows its path within 1.056 mm (yaw 0.098 deg off) and the door is not found at any seed (fitness 0.51-0.52; see cell/tests/cli_demo.rs); run with --ignored"]
+#[ignore = "not met yet (2026-12-18 01:15 UTC): the door is found at seeds 12 and 13 but 2.6 / 3.8 mm off along its axis, and at seed 11 the result is ambiguous (the 180-degree turned door scores fitness 0.976 against 0.995); see cell/tests/cli_demo.rs; run with --ignored"]
 async fn every_demo_part_follows_its_true_path_within_a_millimetre() {
     let mut worst: Vec<String> = Vec::new();
     for seed in [11u64, 12, 13] {
