@@ -609,12 +609,10 @@ fn refine_one(
     let Some(found) = search(&first.0, true) else {
         return Ok(Some(first));
     };
-    // A searched pose far from the first goes through the layers again, which settle the
-    // observed motions; they leave the weak one where they found it or drift along it a
-    // little (4 mm for the door from its true pose), so a last narrow search sets it.
-    // Only a gross slide (more than two sample spacings at the model's centre) is taken: on
-    // a part ICP does constrain (the box; the plate by its walls) the agreement's optimum lies
-    // a few tenths of a millimetre from ICP's, which is the better one there.
+    // Only a gross slide (more than two sample spacings at the model's centre) is taken; it
+    // goes through the layers again, which settle the observed motions. They leave the weak
+    // one where they found it or drift along it a little (4 mm for the door from its true
+    // pose), so a last narrow search sets it.
     let centre = part.centre();
     let moved = (found.t_scene_model * centre - first.0 * centre).norm();
     let mut slid = if found.agreement_after >= found.agreement_before + SLIDE_GAIN
@@ -821,8 +819,13 @@ pub fn localize_all(
             cloud: cloud.clone(),
             view: scene.view.clone(),
             depth: scene.depth.clone(),
+            // the sample can run out before the voxel cloud does: the cloud then stands in
             surface: Target::from_cloud(&PointCloud::unordered(
-                surface.clone(),
+                if surface.is_empty() {
+                    cloud.points.clone()
+                } else {
+                    surface.clone()
+                },
                 cloud.frame.clone(),
             ))?,
         };
