@@ -549,9 +549,9 @@ fn refine_into(
 
 /// The part's layers from `start`, then, when the pose leaves a motion unobserved by ICP (the
 /// door's slide along its axis), the search along it ([`slide`]) and the layers again from
-/// its best pose; scored with the free-space evidence. The searched pose replaces the first
-/// only when it agrees better with the scene and verifies no worse. `None` when ICP finds too
-/// few correspondences.
+/// its best pose when that is a gross slide away; scored with the free-space evidence. The
+/// searched pose replaces the first only when it agrees better with the scene and verifies no
+/// worse. `None` when ICP finds too few correspondences.
 fn refine_one(
     part: &Part,
     scene: &PreparedScene,
@@ -609,21 +609,22 @@ fn refine_one(
     let Some(found) = search(&first.0, true) else {
         return Ok(Some(first));
     };
-    // Only a gross slide (more than two sample spacings at the model's centre) is taken; it
-    // goes through the layers again, which settle the observed motions. They leave the weak
-    // one where they found it or drift along it a little (4 mm for the door from its true
-    // pose), so a last narrow search sets it.
+    // Only a gross slide (more than two sample spacings at the model's centre) is taken; a
+    // smaller one is left to ICP. At the plate's placements where few of its walls are in view
+    // its in-plane motions fall below the weak ratio too, and moving ICP's pose to the
+    // agreement's optimum put it 0.5 mm off instead of 0.1 mm (demo seeds 11-13). The slid
+    // pose goes through the layers again, which settle the observed motions; they leave the
+    // weak one where they found it or drift along it a little (4 mm for the door from its
+    // true pose), so a last narrow search sets it.
     let centre = part.centre();
     let moved = (found.t_scene_model * centre - first.0 * centre).norm();
-    let mut slid = if found.agreement_after >= found.agreement_before + SLIDE_GAIN
-        && moved > 2.0 * part.model.spacing
+    if found.agreement_after < found.agreement_before + SLIDE_GAIN
+        || moved <= 2.0 * part.model.spacing
     {
-        match run(&found.t_scene_model)? {
-            Some(c) => c,
-            None => return Ok(Some(first)),
-        }
-    } else {
-        first.clone()
+        return Ok(Some(first));
+    }
+    let Some(mut slid) = run(&found.t_scene_model)? else {
+        return Ok(Some(first));
     };
     if let Some(last) = search(&slid.0, false) {
         if last.agreement_after >= last.agreement_before + NARROW_GAIN {
@@ -649,10 +650,9 @@ fn refine_one(
 /// goes through the layers again.
 const SLIDE_GAIN: f64 = 0.01;
 
-/// The least gain in agreement for which the last narrow search moves the pose the layers
-/// left. The agreement is bumpy at a tenth of a millimetre, while ICP on a part with a few
-/// walls (the plate seen from above) is more accurate than that; a drift of millimetres (the
-/// door's 4 mm along its axis) gains about 3·10⁻³.
+/// The least gain in agreement for which the last narrow search, after a gross slide, moves
+/// the pose the layers left: the agreement is bumpy at a tenth of a millimetre, and a drift of
+/// millimetres (the door's 4 mm along its axis) gains about 3·10⁻³.
 const NARROW_GAIN: f64 = 1e-3;
 
 /// Verify the candidates against the part's thresholds and pick the result.
