@@ -86,19 +86,27 @@ pub const SURFACE_SAMPLE: usize = 40_000;
 
 /// `cloud`'s valid points thinned by a stride to at most [`SURFACE_SAMPLE`].
 fn surface_sample(cloud: &PointCloud) -> Result<Target, LocalizeError> {
-    let stride = cloud.len().div_ceil(SURFACE_SAMPLE).max(1);
-    let pts: Vec<[f32; 3]> = cloud
+    Ok(Target::from_cloud(&PointCloud::unordered(
+        strided_valid(cloud, SURFACE_SAMPLE),
+        cloud.frame.clone(),
+    ))?)
+}
+
+/// Every n-th point of `cloud` (n chosen so that about `at_most` are read), invalid ones
+/// dropped.
+fn strided_valid(cloud: &PointCloud, at_most: usize) -> Vec<[f32; 3]> {
+    let stride = cloud.len().div_ceil(at_most).max(1);
+    cloud
         .points
         .iter()
         .step_by(stride)
         .filter(|p| p.iter().all(|v| v.is_finite()))
         .copied()
-        .collect();
-    Ok(Target::from_cloud(&PointCloud::unordered(
-        pts,
-        cloud.frame.clone(),
-    ))?)
+        .collect()
 }
+
+/// Most capture points the depth map is built from.
+const DEPTH_MAP_POINTS: usize = 400_000;
 
 /// The depth map of a raw capture.
 ///
@@ -114,14 +122,8 @@ pub fn depth_map(cloud: &PointCloud, view: &View, voxel: f64) -> DepthMap {
     if let Some((pts, pitch)) = ordered_thinned(cloud, &t_camera_scene) {
         return DepthMap::new(&pts, view, 2.5 * pitch);
     }
-    let stride = cloud.len().div_ceil(400_000).max(1);
-    let pts: Vec<[f32; 3]> = cloud
-        .points
-        .iter()
-        .step_by(stride)
-        .filter(|p| p.iter().all(|v| v.is_finite()))
-        .copied()
-        .collect();
+    let stride = cloud.len().div_ceil(DEPTH_MAP_POINTS).max(1);
+    let pts = strided_valid(cloud, DEPTH_MAP_POINTS);
     let probe = (pts.len() / 1000).max(1);
     let (sum, n) = pts.iter().step_by(probe).fold((0.0, 0usize), |(s, n), p| {
         let c = t_camera_scene * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
@@ -148,7 +150,7 @@ fn ordered_thinned(
     if h < 2 || w < 2 || w.checked_mul(h) != Some(cloud.len()) {
         return None;
     }
-    let k = ((cloud.len() as f64 / 400_000.0).sqrt().ceil() as usize).max(1);
+    let k = ((cloud.len() as f64 / DEPTH_MAP_POINTS as f64).sqrt().ceil() as usize).max(1);
     let valid = |p: &[f32; 3]| p.iter().all(|v| v.is_finite());
     let normalised = |p: &[f32; 3]| {
         let c = t_camera_scene * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);

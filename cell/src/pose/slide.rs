@@ -52,11 +52,7 @@ impl WeakMotion {
 /// The motions of the model's visible points at `t_scene_model`, least constrained first
 /// (eigenvectors of the point-to-plane information over their normals); empty with fewer than
 /// 6 visible points.
-pub fn motions(
-    model: &Model,
-    visible: &[usize],
-    t_scene_model: &Isometry3<f64>,
-) -> Vec<WeakMotion> {
+fn motions(model: &Model, visible: &[usize], t_scene_model: &Isometry3<f64>) -> Vec<WeakMotion> {
     if visible.len() < 6 {
         return Vec::new();
     }
@@ -230,28 +226,6 @@ fn vertex_along(a: &Agreement, t: &Isometry3<f64>, m: &WeakMotion, centre: f64, 
         best
     };
     centre + x * step
-}
-
-/// The agreement ([`Agreement`], at most 2) of `model` at `t_scene_model` with the measured
-/// points `surface`, capped at two of `spacing`: what [`search_weak_motion`] maximizes.
-pub fn agreement(
-    model: &Model,
-    surface: &Target,
-    view: &View,
-    spacing: f64,
-    t_scene_model: &Isometry3<f64>,
-) -> f64 {
-    let tree = KdTree3::new(&model.points);
-    let cap = 2.0 * spacing;
-    Agreement {
-        sparse: model.clone(),
-        tree: &tree,
-        target: surface,
-        view,
-        scene: surface.points.clone(),
-        cap2: (cap * cap) as f32,
-    }
-    .score(t_scene_model)
 }
 
 /// What the search did.
