@@ -194,7 +194,7 @@ fn intrinsics_bound_the_view_and_bad_ones_are_refused() {
         (
             "intrinsics-fx.json",
             r#"{"fx":0,"fy":600,"cx":319.5,"cy":239.5}"#,
-            "fx must be positive",
+            "focal lengths must be positive",
         ),
         (
             "intrinsics-field.json",
@@ -204,7 +204,7 @@ fn intrinsics_bound_the_view_and_bad_ones_are_refused() {
         (
             "intrinsics-size.json",
             r#"{"fx":600,"fy":600,"cx":319.5,"cy":239.5,"width":0,"height":480}"#,
-            "width and height",
+            "needs the image size",
         ),
     ] {
         let path = tmp(name);

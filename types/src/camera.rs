@@ -35,6 +35,36 @@ impl Intrinsics {
         }
     }
 
+    /// Focal lengths positive, centre finite, distortion finite, and (when `sized`) the image
+    /// size given and positive.
+    pub fn check(&self, sized: bool) -> Result<(), String> {
+        if !(self.fx.is_finite() && self.fx > 0.0 && self.fy.is_finite() && self.fy > 0.0) {
+            return Err(format!(
+                "focal lengths must be positive, got fx {} fy {}",
+                self.fx, self.fy
+            ));
+        }
+        if !(self.cx.is_finite() && self.cy.is_finite()) {
+            return Err(format!(
+                "principal point must be finite, got {} {}",
+                self.cx, self.cy
+            ));
+        }
+        if self.distortion.iter().any(|d| !d.is_finite()) {
+            return Err(format!(
+                "distortion must be finite, got {:?}",
+                self.distortion
+            ));
+        }
+        if sized {
+            match (self.width, self.height) {
+                (Some(w), Some(h)) if w > 0 && h > 0 => {}
+                _ => return Err("needs the image size: `width` and `height` (pixels)".into()),
+            }
+        }
+        Ok(())
+    }
+
     /// Apply the distortion model to normalised coordinates (x/z, y/z).
     pub fn distort_normalized(&self, x: f64, y: f64) -> (f64, f64) {
         let [k1, k2, p1, p2, k3] = self.distortion;

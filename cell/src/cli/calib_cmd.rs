@@ -260,16 +260,8 @@ fn handeye(a: &HandeyeArgs, json_out: bool) -> anyhow::Result<()> {
                 )
             })?;
             let k = input.intrinsics.ok_or_else(|| anyhow::anyhow!("{path}: \"views\" needs \"intrinsics\": {{ \"fx\", \"fy\", \"cx\", \"cy\", \"distortion\" }}"))?;
-            if !(k.fx > 0.0
-                && k.fy > 0.0
-                && k.fx.is_finite()
-                && k.fy.is_finite()
-                && k.cx.is_finite()
-                && k.cy.is_finite()
-                && k.distortion.iter().all(|v| v.is_finite()))
-            {
-                bail!("{path}: intrinsics: fx, fy must be positive and every value finite");
-            }
+            k.check(false)
+                .map_err(|m| anyhow::anyhow!("{path}: intrinsics: {m}"))?;
             let ropts = RefineOptions {
                 init_method: method.unwrap_or(Method::Park),
                 refine_intrinsics: a.refine_intrinsics,

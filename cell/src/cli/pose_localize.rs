@@ -64,26 +64,10 @@ fn read_intrinsics(path: &Path, cloud: &cell_types::PointCloud) -> anyhow::Resul
         .with_context(|| format!("{}: cannot read", path.display()))?;
     let k: Intrinsics = serde_json::from_str(&text)
         .with_context(|| format!("{}: not intrinsics (fx, fy, cx, cy, ...)", path.display()))?;
-    for (name, v) in [("fx", k.fx), ("fy", k.fy)] {
-        if !(v.is_finite() && v > 0.0) {
-            anyhow::bail!(
-                "{}: {name} must be positive and finite, got {v}",
-                path.display()
-            );
-        }
-    }
-    for (name, v) in [("cx", k.cx), ("cy", k.cy)] {
-        if !v.is_finite() {
-            anyhow::bail!("{}: {name} must be finite, got {v}", path.display());
-        }
-    }
-    if let Some(d) = k.distortion.iter().find(|d| !d.is_finite()) {
-        anyhow::bail!("{}: distortion must be finite, got {d}", path.display());
-    }
     let k = with_image_size(&k, cloud);
-    if k.width.unwrap_or(1) == 0 || k.height.unwrap_or(1) == 0 {
-        anyhow::bail!("{}: width and height must be positive", path.display());
-    }
+    // an image size, when one is given at all, must be whole and positive
+    k.check(k.width.is_some() || k.height.is_some())
+        .map_err(|m| anyhow::anyhow!("{}: {m}", path.display()))?;
     Ok(k)
 }
 

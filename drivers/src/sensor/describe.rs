@@ -268,32 +268,6 @@ fn intrinsics_of(
     })
 }
 
-/// Focal lengths positive, centre finite, distortion finite, and (when `sized`) the image size.
-fn check_intrinsics(k: &Intrinsics, sized: bool) -> Result<(), String> {
-    if !(k.fx.is_finite() && k.fx > 0.0 && k.fy.is_finite() && k.fy > 0.0) {
-        return Err(format!(
-            "focal lengths must be positive, got fx {} fy {}",
-            k.fx, k.fy
-        ));
-    }
-    if !(k.cx.is_finite() && k.cy.is_finite()) {
-        return Err(format!(
-            "principal point must be finite, got {} {}",
-            k.cx, k.cy
-        ));
-    }
-    if k.distortion.iter().any(|d| !d.is_finite()) {
-        return Err(format!("distortion must be finite, got {:?}", k.distortion));
-    }
-    if sized {
-        match (k.width, k.height) {
-            (Some(w), Some(h)) if w > 0 && h > 0 => {}
-            _ => return Err("needs the image size: `width` and `height` (pixels)".into()),
-        }
-    }
-    Ok(())
-}
-
 fn replay_sensor(desc: &SensorDesc, base_dir: &Path) -> Result<Box<dyn Sensor>, DescriptionError> {
     let name = desc.name.clone();
     let s = Settings::new(desc, "replay", REPLAY_KEYS);
@@ -350,7 +324,9 @@ fn structured_light_sensor(
                 .into(),
         )
     })?;
-    check_intrinsics(&camera, true).map_err(|m| field_error(desc, camera_field, m))?;
+    camera
+        .check(true)
+        .map_err(|m| field_error(desc, camera_field, m))?;
 
     let port = s.required(
         "projector_port",
@@ -370,7 +346,7 @@ fn structured_light_sensor(
         "the projector's intrinsics { fx, fy, cx, cy, width, height } from the camera–projector \
          calibration",
     )?;
-    check_intrinsics(&projector, true).map_err(|m| s.error("projector", m))?;
+    projector.check(true).map_err(|m| s.error("projector", m))?;
     if projector.distortion.iter().any(|&d| d != 0.0) {
         return Err(s.error(
             "projector",
@@ -490,7 +466,7 @@ fn realsense_sensor(
         .unwrap_or(desc.name.as_str())
         .to_string();
     if let Some((k, f)) = intrinsics_of(desc, base_dir)? {
-        check_intrinsics(&k, false).map_err(|m| field_error(desc, f, m))?;
+        k.check(false).map_err(|m| field_error(desc, f, m))?;
         tracing::warn!(
             sensor = %desc.name,
             "`{f}` of a RealSense is used by the simulated cell only; the camera's own calibration is used"
