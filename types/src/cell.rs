@@ -309,6 +309,52 @@ pub struct Part {
     pub estimator: Option<PathBuf>,
     #[serde(default)]
     pub icp_layers: Vec<IcpLayer>,
+    /// Components that are fitted in some states and not in others (`mesh` is the base, in
+    /// every state).
+    #[serde(default)]
+    pub components: Vec<Component>,
+    /// The states the part arrives in; none: the part has one state, its `mesh`.
+    #[serde(default)]
+    pub states: Vec<PartState>,
+    /// Which state can follow which (`[from, to]`: a component added or removed).
+    #[serde(default)]
+    pub transitions: Vec<[String; 2]>,
+}
+
+/// A component of a part: its own mesh at `pose`, `T_part_component` (the part's frame is the
+/// base mesh's, shared by every state).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Component {
+    pub name: String,
+    pub mesh: PathBuf,
+    pub pose: Pose,
+}
+
+/// One state of a part: the base mesh with these components fitted.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PartState {
+    pub name: String,
+    #[serde(default)]
+    pub components: Vec<String>,
+}
+
+impl Part {
+    /// The state named `name`.
+    pub fn state(&self, name: &str) -> Option<&PartState> {
+        self.states.iter().find(|s| s.name == name)
+    }
+
+    /// The component named `name`.
+    pub fn component(&self, name: &str) -> Option<&Component> {
+        self.components.iter().find(|c| c.name == name)
+    }
+
+    /// Whether the state graph lets `to` follow `from` (the same state always may).
+    pub fn may_follow(&self, from: &str, to: &str) -> bool {
+        from == to || self.transitions.iter().any(|[a, b]| a == from && b == to)
+    }
 }
 
 fn default_symmetry() -> String {
@@ -336,6 +382,16 @@ pub struct ProgramRef {
     pub part: Option<String>,
     #[serde(default)]
     pub tool: Option<String>,
+    /// The states of `part` the program is valid for; empty: every state.
+    #[serde(default)]
+    pub states: Vec<String>,
+}
+
+impl ProgramRef {
+    /// Whether the program may run on its part in state `state`.
+    pub fn valid_for(&self, state: &str) -> bool {
+        self.states.is_empty() || self.states.iter().any(|s| s == state)
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Deserialize)]
@@ -377,6 +433,9 @@ pub struct PartPlacement {
     pub around: Pose,
     #[serde(default)]
     pub spread: Spread,
+    /// The state the part is spawned in (one of its `states`); none: its first state.
+    #[serde(default)]
+    pub state: Option<String>,
 }
 
 /// Uniform random offset around the nominal placement: ± translation (m) and ± yaw (rad) about z.
@@ -528,6 +587,9 @@ impl CellDescription {
         for p in &mut self.parts {
             join(&mut p.mesh);
             p.estimator.as_mut().map(join);
+            for c in &mut p.components {
+                join(&mut c.mesh);
+            }
         }
         for p in &mut self.programs {
             join(&mut p.file);
@@ -599,6 +661,7 @@ impl CellDescription {
             if let Some(e) = &p.estimator {
                 must_exist(format!("parts[{i}].estimator"), e)?;
             }
+            check_states(doc, i, p, &must_exist)?;
             for (j, l) in p.icp_layers.iter().enumerate().skip(1) {
                 if l.max_distance > p.icp_layers[j - 1].max_distance {
                     return Err(doc.error(
@@ -634,6 +697,23 @@ impl CellDescription {
                     &tool_names,
                 )?;
             }
+            if !p.states.is_empty() {
+                let field = format!("programs[{i}].states");
+                let part = p
+                    .part
+                    .as_deref()
+                    .and_then(|n| self.part(n))
+                    .ok_or_else(|| doc.error(&field, "states need the program's `part`".into()))?;
+                let names: Vec<&str> = part.states.iter().map(|s| s.name.as_str()).collect();
+                if names.is_empty() {
+                    return Err(
+                        doc.error(&field, format!("part `{}` declares no states", part.name))
+                    );
+                }
+                for (j, s) in p.states.iter().enumerate() {
+                    known(doc, &format!("{field}[{j}]"), "state", s, &names)?;
+                }
+            }
         }
         if let Some(sim) = &self.sim {
             for (i, p) in sim.part_placement.iter().enumerate() {
@@ -643,6 +723,16 @@ impl CellDescription {
                     format!("sim.part_placement[{i}].part")
                 };
                 known(doc, &field, "part", &p.part, &part_names)?;
+                if let (Some(state), Some(part)) = (&p.state, self.part(&p.part)) {
+                    let names: Vec<&str> = part.states.iter().map(|s| s.name.as_str()).collect();
+                    let field = format!("{}.state", field.strip_suffix(".part").unwrap_or(&field));
+                    if names.is_empty() {
+                        return Err(
+                            doc.error(&field, format!("part `{}` declares no states", part.name))
+                        );
+                    }
+                    known(doc, &field, "state", state, &names)?;
+                }
             }
         }
         Ok(())
@@ -663,6 +753,79 @@ impl CellDescription {
     pub fn program(&self, name: &str) -> Option<&ProgramRef> {
         self.programs.iter().find(|p| p.name == name)
     }
+}
+
+/// The components, states and state graph of part `i`: names unique and known, every component
+/// mesh present, no two states with the same components, and every transition adding or
+/// removing components.
+fn check_states(
+    doc: &Located,
+    i: usize,
+    p: &Part,
+    must_exist: &dyn Fn(String, &Path) -> Result<(), DescriptionError>,
+) -> Result<(), DescriptionError> {
+    unique(
+        doc,
+        &format!("parts[{i}].components"),
+        p.components.iter().map(|c| c.name.as_str()),
+    )?;
+    for (j, c) in p.components.iter().enumerate() {
+        must_exist(format!("parts[{i}].components[{j}].mesh"), &c.mesh)?;
+    }
+    if p.states.is_empty() {
+        if !p.components.is_empty() {
+            return Err(doc.error(
+                &format!("parts[{i}].states"),
+                "a part with components needs the states they make".into(),
+            ));
+        }
+        if !p.transitions.is_empty() {
+            return Err(doc.error(
+                &format!("parts[{i}].transitions"),
+                "transitions need states".into(),
+            ));
+        }
+        return Ok(());
+    }
+    unique(
+        doc,
+        &format!("parts[{i}].states"),
+        p.states.iter().map(|s| s.name.as_str()),
+    )?;
+    let component_names: Vec<&str> = p.components.iter().map(|c| c.name.as_str()).collect();
+    let mut sets: Vec<Vec<&str>> = Vec::new();
+    for (j, s) in p.states.iter().enumerate() {
+        let mut set: Vec<&str> = Vec::new();
+        for (k, c) in s.components.iter().enumerate() {
+            let field = format!("parts[{i}].states[{j}].components[{k}]");
+            known(doc, &field, "component", c, &component_names)?;
+            if set.contains(&c.as_str()) {
+                return Err(doc.error(&field, format!("component `{c}` listed twice")));
+            }
+            set.push(c);
+        }
+        set.sort_unstable();
+        if let Some(k) = sets.iter().position(|o| *o == set) {
+            return Err(doc.error(
+                &format!("parts[{i}].states[{j}].components"),
+                format!(
+                    "state `{}` has the same components as state `{}`: no evidence could tell them apart",
+                    s.name, p.states[k].name
+                ),
+            ));
+        }
+        sets.push(set);
+    }
+    let state_names: Vec<&str> = p.states.iter().map(|s| s.name.as_str()).collect();
+    for (j, [from, to]) in p.transitions.iter().enumerate() {
+        let field = format!("parts[{i}].transitions[{j}]");
+        known(doc, &field, "state", from, &state_names)?;
+        known(doc, &field, "state", to, &state_names)?;
+        if from == to {
+            return Err(doc.error(&field, format!("`{from}` to itself is not a transition")));
+        }
+    }
+    Ok(())
 }
 
 fn unique<'a>(
@@ -949,6 +1112,138 @@ part_placement = { part = "door", around = { translation = [0.6, 0, 0.1], rotati
             );
             assert!(err.contains("cell.toml"), "{err}");
         }
+    }
+
+    /// The door with two components and three states; its program only for `fitted`.
+    fn states_cell() -> String {
+        GOOD.replace(
+            "icp_layers = [{ max_distance = 0.05 }, { max_distance = 0.01 }]\n",
+            r#"icp_layers = [{ max_distance = 0.05 }, { max_distance = 0.01 }]
+components = [
+  { name = "bracket", mesh = "door.stl", pose = { translation = [0.1, 0, 0], rotation = [0, 0, 0, 1] } },
+  { name = "clip", mesh = "door.stl", pose = { translation = [-0.1, 0, 0], rotation = [0, 0, 0, 1] } },
+]
+states = [
+  { name = "bare" },
+  { name = "bracket", components = ["bracket"] },
+  { name = "fitted", components = ["bracket", "clip"] },
+]
+transitions = [["bare", "bracket"], ["bracket", "fitted"]]
+"#,
+        )
+        .replace(
+            "tool = \"spray_gun\"\n\n[sim]",
+            "tool = \"spray_gun\"\nstates = [\"fitted\"]\n\n[sim]",
+        )
+        .replace("yaw = 0.35 } }", "yaw = 0.35 }, state = \"bracket\" }")
+    }
+
+    #[test]
+    fn part_states_load() {
+        let c = tmp_cell("states", &states_cell()).unwrap();
+        let door = c.part("door").unwrap();
+        assert_eq!(door.components.len(), 2);
+        assert!(door.components[0].mesh.is_absolute() || door.components[0].mesh.exists());
+        assert_eq!(
+            door.state("fitted").unwrap().components,
+            ["bracket", "clip"]
+        );
+        assert!(door.state("bare").unwrap().components.is_empty());
+        assert!(door.may_follow("bare", "bracket") && door.may_follow("bare", "bare"));
+        assert!(!door.may_follow("bare", "fitted") && !door.may_follow("bracket", "bare"));
+        let prog = c.program("spray_door").unwrap();
+        assert!(prog.valid_for("fitted") && !prog.valid_for("bracket"));
+        let placement = &c.sim.as_ref().unwrap().part_placement[0];
+        assert_eq!(placement.state.as_deref(), Some("bracket"));
+    }
+
+    #[test]
+    fn bad_part_states_are_named() {
+        let good = states_cell();
+        let cases: &[(&str, &str, &str)] = &[
+            (
+                "components = [\"bracket\"] }",
+                "components = [\"brace\"] }",
+                "parts[0].states[1].components[0]: unknown component `brace` (known: bracket, clip)",
+            ),
+            (
+                "components = [\"bracket\"] }",
+                "components = [\"bracket\", \"clip\"] }",
+                "parts[0].states[2].components: state `fitted` has the same components as state `bracket`",
+            ),
+            (
+                "components = [\"bracket\"] }",
+                "components = [\"bracket\", \"bracket\"] }",
+                "component `bracket` listed twice",
+            ),
+            (
+                "{ name = \"clip\", mesh = \"door.stl\"",
+                "{ name = \"clip\", mesh = \"clip.stl\"",
+                "parts[0].components[1].mesh: file not found",
+            ),
+            (
+                "{ name = \"clip\", mesh",
+                "{ name = \"bracket\", mesh",
+                "parts[0].components[1].name: duplicate name `bracket`",
+            ),
+            (
+                "[\"bracket\", \"fitted\"]]",
+                "[\"bracket\", \"painted\"]]",
+                "parts[0].transitions[1]: unknown state `painted`",
+            ),
+            (
+                "[\"bracket\", \"fitted\"]]",
+                "[\"fitted\", \"fitted\"]]",
+                "`fitted` to itself is not a transition",
+            ),
+            (
+                "states = [\"fitted\"]",
+                "states = [\"painted\"]",
+                "programs[0].states[0]: unknown state `painted` (known: bare, bracket, fitted)",
+            ),
+            (
+                "state = \"bracket\" }",
+                "state = \"loose\" }",
+                "sim.part_placement.state: unknown state `loose`",
+            ),
+        ];
+        for (from, to, want) in cases {
+            assert!(good.contains(from), "fixture lacks {from:?}");
+            let text = good.replacen(from, to, 1);
+            let err = tmp_cell("bad-states", &text).unwrap_err().to_string();
+            assert!(
+                err.contains(want),
+                "replacing {from:?} by {to:?}:\n  got  {err}\n  want {want}"
+            );
+        }
+        // states on a program or a placement whose part has none
+        let err = tmp_cell(
+            "bad-states-none",
+            &GOOD.replace(
+                "tool = \"spray_gun\"\n\n[sim]",
+                "tool = \"spray_gun\"\nstates = [\"x\"]\n\n[sim]",
+            ),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("programs[0].states: part `door` declares no states"),
+            "{err}"
+        );
+        // components without states
+        let err = tmp_cell(
+            "bad-states-comp",
+            &GOOD.replace(
+                "icp_layers = [{ max_distance = 0.05 }, { max_distance = 0.01 }]\n",
+                "icp_layers = [{ max_distance = 0.05 }, { max_distance = 0.01 }]\ncomponents = [{ name = \"c\", mesh = \"door.stl\", pose = { translation = [0, 0, 0], rotation = [0, 0, 0, 1] } }]\n",
+            ),
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            err.contains("parts[0].states: a part with components needs the states"),
+            "{err}"
+        );
     }
 
     const SENSOR: &str = r#"

@@ -103,6 +103,9 @@ fn ground_truth_text(gt: &GroundTruth) -> String {
     let mut s = format!("ground truth (frame {}, seed {}):\n", gt.frame, gt.seed);
     for (name, p) in &gt.parts {
         s += &format!("  T_base_part[{name}]: {}\n", fmt_pose(p));
+        if let Some(state) = gt.part_states.get(name) {
+            s += &format!("  state[{name}]: {state}\n");
+        }
     }
     if let Some(t) = &gt.t_base_target {
         s += &format!("  T_base_target: {}\n", fmt_pose(t));

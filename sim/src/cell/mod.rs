@@ -69,6 +69,9 @@ pub struct GroundTruth {
     pub t_base_flange: Pose,
     /// `T_base_part` of every placed part.
     pub parts: BTreeMap<String, Pose>,
+    /// The state of every placed part that has states.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub part_states: BTreeMap<String, String>,
     #[serde(rename = "T_base_target", skip_serializing_if = "Option::is_none")]
     pub t_base_target: Option<Pose>,
     /// `{ cols, rows, square }` of the calibration board.
@@ -121,6 +124,11 @@ impl GroundTruth {
                 .parts()
                 .iter()
                 .map(|p| (p.name.clone(), pose(p.t_base_part)))
+                .collect(),
+            part_states: world
+                .parts()
+                .iter()
+                .filter_map(|p| Some((p.name.clone(), p.state.clone()?)))
                 .collect(),
             t_base_target: world.t_base_target().map(pose),
             board: world

@@ -7,6 +7,8 @@
 //! | name | generator | size (m) |
 //! |---|---|---|
 //! | `box` | [`feature_box`] | 0.30 × 0.24 × 0.18, chamfers, bosses and pockets on all six sides |
+//! | `box_bracket` | [`box_bracket`] | 0.03 × 0.10 × 0.045 angle, a component of the box |
+//! | `box_clip` | [`box_clip`] | 0.03 × 0.02 × 0.015 block, a component of the box |
 //! | `plate` | [`plate`] | 0.40 × 0.30 × 0.008, five holes, one cut corner, a notch |
 //! | `door` | [`door`] | 1.0 wide (arc) × 0.7 tall, curved (R = 2 m), rims and a swage line |
 //! | `cart` | [`cart`] | 0.8 × 0.6 deck at 0.70 m on four legs, with a handle |
@@ -15,7 +17,10 @@
 mod builder;
 mod shapes;
 
-pub use shapes::{cart, door, feature_box, plate, table, CART_DECK_HEIGHT, TABLE_TOP_HEIGHT};
+pub use shapes::{
+    box_bracket, box_clip, cart, door, feature_box, plate, table, CART_DECK_HEIGHT,
+    TABLE_TOP_HEIGHT,
+};
 
 use programs::mesh::TriMesh;
 use std::collections::HashMap;
@@ -25,6 +30,8 @@ use std::io::Write;
 pub fn all() -> Vec<(&'static str, TriMesh)> {
     vec![
         ("box", feature_box()),
+        ("box_bracket", box_bracket()),
+        ("box_clip", box_clip()),
         ("plate", plate()),
         ("door", door()),
         ("cart", cart()),
@@ -32,10 +39,13 @@ pub fn all() -> Vec<(&'static str, TriMesh)> {
     ]
 }
 
-/// The part generator of a given name (`box`, `plate`, `door`, `cart`, `table`).
+/// The part generator of a given name (`box`, `box_bracket`, `box_clip`, `plate`, `door`,
+/// `cart`, `table`).
 pub fn by_name(name: &str) -> Option<TriMesh> {
     match name {
         "box" => Some(feature_box()),
+        "box_bracket" => Some(box_bracket()),
+        "box_clip" => Some(box_clip()),
         "plate" => Some(plate()),
         "door" => Some(door()),
         "cart" => Some(cart()),

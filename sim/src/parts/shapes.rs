@@ -220,6 +220,37 @@ fn feature_box_impl() -> Result<TriMesh, String> {
     featured_polyhedron(&[px, nx, py, ny, pz, nz, c1, c2, c3])
 }
 
+/// The angle bracket fitted on the box's top face in its `bracket` and `complete` states: 100 mm
+/// long (y), a 30 mm foot and a 45 mm web of 6 mm stock.
+///
+/// Frame: origin at the centre of the foot's underside, z up, the web on the +x edge.
+pub fn box_bracket() -> TriMesh {
+    let mut b = MeshBuilder::new();
+    // The L profile in (x, z), extruded along y: u = x, v = z makes the plane's normal −y.
+    let profile = [
+        [-0.015, 0.0],
+        [0.015, 0.0],
+        [0.015, 0.045],
+        [0.009, 0.045],
+        [0.009, 0.006],
+        [-0.015, 0.006],
+    ];
+    let plane = Plane::new(Point3::origin(), Vector3::x(), Vector3::z());
+    b.prism(&plane, &profile, &[], -0.05, 0.05)
+        .expect("the bracket's L profile triangulates");
+    finish(b)
+}
+
+/// The clip fitted on the box's top face in its `complete` state: a 30 (x) × 20 (y) × 15 (z)
+/// block, the small component (under 0.1 % of the box's volume).
+///
+/// Frame: origin at the centre of its underside, z up.
+pub fn box_clip() -> TriMesh {
+    let mut b = MeshBuilder::new();
+    b.cuboid([-0.015, -0.01, 0.0], [0.015, 0.01, 0.015]);
+    finish(b)
+}
+
 /// The plate: 0.40 (x) × 0.30 (y) × 0.008 (z), near-planar, with one cut corner, a notch in one
 /// short side, four round holes of different sizes and a slot.
 ///

@@ -45,7 +45,11 @@ pub enum WorldError {
 pub struct PlacedPart {
     pub name: String,
     pub t_base_part: Isometry3<f64>,
+    /// The base mesh (frame `part`); the fitted components are further static objects.
     pub mesh: Arc<TriMesh>,
+    /// The state it was spawned in (`[sim] part_placement.state`, else the part's first
+    /// state); `None` for a part without states.
+    pub state: Option<String>,
 }
 
 /// A sensor of the simulated cell (its true mounting pose).
@@ -380,10 +384,46 @@ impl World {
                 },
                 checker: None,
             });
+            let state = pl
+                .state
+                .as_deref()
+                .or(part.states.first().map(|s| s.name.as_str()));
+            if let Some(state) = state {
+                let st = part.state(state).ok_or_else(|| WorldError::Description {
+                    field: "sim.part_placement.state".into(),
+                    message: format!("part `{}` has no state `{state}`", part.name),
+                })?;
+                for c in &st.components {
+                    let comp = part.component(c).ok_or_else(|| WorldError::Description {
+                        field: format!("parts.{}.states.{state}", part.name),
+                        message: format!("no component named `{c}`"),
+                    })?;
+                    let cmesh = programs::mesh::load_mesh(&comp.mesh, [1.0; 3]).map_err(|e| {
+                        WorldError::Mesh {
+                            file: comp.mesh.display().to_string(),
+                            message: e.to_string(),
+                        }
+                    })?;
+                    let name = format!("{}/{}", part.name, comp.name);
+                    let pose = t_base_part * comp.pose.0;
+                    add_fixed(&mut physics, &mut collider_names, &name, &pose, &cmesh)?;
+                    statics.push(StaticObject {
+                        name,
+                        pose,
+                        mesh: Arc::new(MeshBvh::new(&cmesh)),
+                        material: Material {
+                            albedo: 0.7,
+                            specular: false,
+                        },
+                        checker: None,
+                    });
+                }
+            }
             parts.push(PlacedPart {
                 name: part.name.clone(),
                 t_base_part,
                 mesh: Arc::new(mesh),
+                state: state.map(String::from),
             });
         }
         // Calibration board.
