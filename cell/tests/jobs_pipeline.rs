@@ -100,6 +100,7 @@ fn request(program: &str) -> JobRequest {
         capture_joints: None,
         crop: None,
         dry_run: false,
+        previous_state: None,
     }
 }
 
@@ -273,6 +274,130 @@ async fn refusals_bad_calibration_empty_volume_and_unknown_program() {
         "refused, not found and unknown program are journaled"
     );
     drop(j);
+    let _ = std::fs::remove_dir_all(&f.dir);
+    f.sim.shutdown();
+}
+
+/// The joints `cell demo --seed 3` captures the box from, and the demo's work volume of the box
+/// (`base_link`): they cover the box over its whole `[sim]` spread.
+const BOX_CAPTURE_Q: [f64; 6] = [
+    -2.7634316972904722,
+    -2.543298877562459,
+    0.3643052119613168,
+    -2.3706689093225792,
+    1.5425578862911005,
+    -2.763054531408242,
+];
+const BOX_CROP: [f64; 6] = [0.4738, -0.0906, -0.046, 0.9803, 0.3793, 0.18];
+
+/// The demo cell with the box spawned in `state`.
+fn cell_with_box_in(name: &str, state: &str) -> (CellDescription, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("cell-jobs-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = demo_cell_text();
+    assert!(text.contains("state = \"complete\" }"));
+    let path = dir.join("cell.toml");
+    std::fs::write(
+        &path,
+        text.replace("state = \"complete\" }", &format!("state = \"{state}\" }}")),
+    )
+    .unwrap();
+    (CellDescription::load(&path).unwrap(), dir)
+}
+
+fn box_request(previous_state: Option<&str>) -> JobRequest {
+    JobRequest {
+        capture_joints: Some(BOX_CAPTURE_Q.to_vec()),
+        crop: Some(BOX_CROP),
+        previous_state: previous_state.map(String::from),
+        ..request("box_spray")
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_part_in_the_wrong_state_is_refused_with_the_component_named() {
+    // box_spray is valid for the complete box only: with the clip not fitted it is refused
+    // after localization, the missing clip named, and the program never sent.
+    let (cell, dir) = cell_with_box_in("state-bracket", "bracket");
+    let f = fixture("state-bracket", 83, cell, dir, 0.1).await;
+    let (_tx, abort) = tokio::sync::watch::channel(false);
+
+    // a previous state the box does not have is a bad request: refused before anything moves
+    let before = f.sim.emulator().state().actual_q;
+    let e = run_job(
+        &f.rt,
+        &box_request(Some("painted")),
+        &f.journal,
+        &abort,
+        |_| {},
+    )
+    .await
+    .unwrap_err();
+    assert!(
+        matches!(e, JobError::Request(_)) && e.to_string().contains("no such state"),
+        "{e}"
+    );
+    assert!(max_diff(&before, &f.sim.emulator().state().actual_q) < 1e-9);
+
+    let mut stages = Vec::new();
+    let e = run_job(&f.rt, &box_request(None), &f.journal, &abort, |p| {
+        if let Progress::Finished { stage, .. } = p {
+            stages.push(*stage)
+        }
+    })
+    .await
+    .unwrap_err();
+    let text = e.to_string();
+    assert!(
+        matches!(&e, JobError::WrongState { part, .. } if part == "box"),
+        "{text}"
+    );
+    assert!(
+        text.contains("state `bracket`") && text.contains("missing clip"),
+        "{text}"
+    );
+    assert_eq!(
+        stages,
+        [Stage::Capture, Stage::Localize, Stage::Record],
+        "no transform, validation or motion after the state was refused"
+    );
+    // the robot is where the capture left it
+    let q = f.sim.emulator().state().actual_q;
+    assert!(max_diff(&q, &BOX_CAPTURE_Q) < 1e-3, "{q:?}");
+    // journaled with the evidence: the localize stage holds the state report
+    {
+        let j = f.journal.lock().unwrap();
+        let job = j
+            .jobs()
+            .find(|s| s.stages.iter().any(|(n, _)| n == "localize"))
+            .unwrap();
+        assert_eq!(job.state, Event::Failed);
+        let (_, loc) = job.stages.iter().find(|(n, _)| n == "localize").unwrap();
+        assert_eq!(loc["state"]["state"], "bracket", "{loc}");
+        assert_eq!(loc["state"]["components"][1]["component"], "clip");
+        assert_eq!(loc["state"]["components"][1]["verdict"], "absent");
+    }
+    let _ = std::fs::remove_dir_all(&f.dir);
+    f.sim.shutdown();
+
+    // the complete box is valid for the program, but cannot follow `bare` in one station
+    let (cell, dir) = cell_with_box_in("state-graph", "complete");
+    let f = fixture("state-graph", 84, cell, dir, 0.1).await;
+    let e = run_job(
+        &f.rt,
+        &box_request(Some("bare")),
+        &f.journal,
+        &abort,
+        |_| {},
+    )
+    .await
+    .unwrap_err();
+    let text = e.to_string();
+    assert!(
+        matches!(&e, JobError::WrongState { .. })
+            && text.contains("cannot follow its previous state `bare`"),
+        "{text}"
+    );
     let _ = std::fs::remove_dir_all(&f.dir);
     f.sim.shutdown();
 }

@@ -73,6 +73,7 @@ fn bench(c: &mut Criterion) {
             part: Some(("door".into(), t_base_door)),
             acm_samples: 5000,
             seed: 1,
+            part_state: None,
         },
     )
     .unwrap();

@@ -26,6 +26,7 @@ fn the_demo_door_program_passes_blended_with_spray_on_and_off_at_their_times() {
             part: Some(part.clone()),
             acm_samples: 2000,
             seed: 1,
+            part_state: None,
         },
     )
     .unwrap();

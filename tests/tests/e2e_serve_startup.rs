@@ -262,6 +262,7 @@ async fn rtde_cut_while_idle_is_a_fault_then_reconnects_to_ready() {
     let r = s.jobs().start(JobRequest {
         program: "door_spray".into(),
         part: None,
+        previous_state: None,
     });
     assert!(matches!(r, Err(JobControlError::NotReady(_))), "{r:?}");
     assert_eq!(s.journal().lock().unwrap().jobs().count(), 0);

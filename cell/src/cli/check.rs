@@ -1,5 +1,6 @@
-//! `cell check CELL.toml --program NAME --part-pose POSE.json [--json]`: validate a program of
-//! the cell, moved onto the located part, without moving the robot.
+//! `cell check CELL.toml --program NAME --part-pose POSE.json [--part-state STATE] [--json]`:
+//! validate a program of the cell, moved onto the located part (with the components fitted in
+//! its state), without moving the robot.
 //!
 //! The program is found by name in the cell's `[[programs]]`; its frame's part is placed at
 //! `T_base_part` from POSE.json (DESIGN §3 pose form), its tool (the program's `tool`/`tcp`, else
@@ -30,6 +31,11 @@ pub struct CheckArgs {
     /// T_base_part of the program's part (JSON pose); needed for programs in a part frame.
     #[arg(long)]
     pub part_pose: Option<PathBuf>,
+    /// The state of a part with `states`: its fitted components are obstacles too. It must be
+    /// one the program is valid for; default: the first of them (the part's first state when
+    /// the program lists none).
+    #[arg(long)]
+    pub part_state: Option<String>,
     /// Safety margin (m) against obstacles and between the robot's own links.
     #[arg(long, default_value_t = 0.0)]
     pub margin: f64,
@@ -131,11 +137,47 @@ pub fn run(args: &CheckArgs, json: bool) -> anyhow::Result<()> {
             Some((name.clone(), *pose.iso()))
         }
     };
+    let part_state = match part.as_ref().and_then(|(n, _)| cell.part(n)) {
+        Some(p) if !p.states.is_empty() => {
+            let state = match &args.part_state {
+                Some(s) => s.clone(),
+                None => pref
+                    .states
+                    .first()
+                    .cloned()
+                    .unwrap_or_else(|| p.states[0].name.clone()),
+            };
+            if p.state(&state).is_none() {
+                let known: Vec<&str> = p.states.iter().map(|s| s.name.as_str()).collect();
+                bail!(
+                    "--part-state {state}: part `{}` has no such state (states: {})",
+                    p.name,
+                    known.join(", ")
+                );
+            }
+            if !pref.valid_for(&state) {
+                bail!(
+                    "--part-state {state}: program `{}` is only valid for state(s) {} of part `{}` ({cell_file})",
+                    pref.name,
+                    pref.states.join(", "),
+                    p.name
+                );
+            }
+            Some(state)
+        }
+        _ => {
+            if let Some(s) = &args.part_state {
+                bail!("--part-state {s}: the program's part has no states");
+            }
+            None
+        }
+    };
     let (scene, arm, tool_tcp) = cell_scene(
         &cell,
         &CellSceneOptions {
             tool: tool.clone(),
             part: part.clone(),
+            part_state,
             acm_samples: args.acm_samples,
             seed: args.seed,
         },

@@ -1,8 +1,12 @@
 //! `cell pose localize --model MESH_OR_CLOUD --scene CLOUD [--init POSE.json] [--layers ...]`:
 //! the pose T_scene_model of a model (mesh or cloud, frame `part`) in a scene cloud.
+//! `--cell CELL.toml --part NAME` takes the model from a part of a cell description instead and,
+//! for a part with states, judges its state at the pose found.
 //!
 //! Output: `{ "pose": POSE, "frame": "T_scene_model", "status", "fitness", "rmse", "coverage",
-//! "layers": [...] }`. A part that is not found (or is ambiguous) still prints its document, then
+//! "layers": [...], "state": {...} }` (`state`: the state found, the evidence per component and
+//! the score per state; only for a part with states). A part that is not found (or is
+//! ambiguous), or whose state is ambiguous or not recognised, still prints its document, then
 //! exits non-zero with the reason.
 
 use crate::pose::filter::CropBox;
@@ -10,17 +14,26 @@ use crate::pose::icp::Layer;
 use crate::pose::io;
 use crate::pose::localize::{localize, prepare_scene, Part, PartConfig, SceneConfig};
 use crate::pose::normals::estimate_normals;
+use crate::pose::state::{Presence, StateModel, StateVerdict};
 use crate::pose::verify::Verdict;
 use crate::pose::visibility::with_image_size;
 use anyhow::{bail, Context};
+use cell_types::cell::CellDescription;
 use cell_types::{Intrinsics, Pose};
 use std::path::{Path, PathBuf};
 
 #[derive(clap::Args, Debug)]
 pub struct LocalizeArgs {
     /// Model: a mesh (.stl, .obj, .ply with faces) or a cloud (.ply, .pcd) in the part frame.
-    #[arg(long)]
-    pub model: PathBuf,
+    #[arg(long, required_unless_present = "part", conflicts_with = "part")]
+    pub model: Option<PathBuf>,
+    /// A part of `--cell` instead of `--model`: its mesh is the model (the base, for a part
+    /// with states) and its state is judged at the pose found.
+    #[arg(long, requires = "cell")]
+    pub part: Option<String>,
+    /// The cell description of `--part`.
+    #[arg(long, requires = "part")]
+    pub cell: Option<PathBuf>,
     /// Scale applied to a mesh model (e.g. 0.001 for millimetres).
     #[arg(long, default_value_t = 1.0)]
     pub model_scale: f64,
@@ -110,27 +123,26 @@ fn parse_layers(arg: &str) -> anyhow::Result<Vec<Layer>> {
 
 /// Load the model as a Part: a mesh is sampled, a cloud is used as is (normals estimated,
 /// oriented away from its centroid, when the file has none).
-fn load_part(args: &LocalizeArgs, config: PartConfig) -> anyhow::Result<Part> {
-    let ext = args
-        .model
+fn load_part(model: &Path, args: &LocalizeArgs, config: PartConfig) -> anyhow::Result<Part> {
+    let ext = model
         .extension()
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
     let is_mesh = match ext.as_str() {
         "stl" | "obj" | "dae" => true,
-        "ply" => !io::ply::read(&args.model)?.faces.is_empty(),
+        "ply" => !io::ply::read(model)?.faces.is_empty(),
         _ => false,
     };
     if is_mesh {
-        let mesh = io::read_mesh(&args.model, args.model_scale)?;
+        let mesh = io::read_mesh(model, args.model_scale)?;
         return Ok(Part::from_mesh("model", &mesh, Vec::new(), config)?);
     }
-    let mut cloud = crate::pose::filter::remove_invalid(&io::read_cloud(&args.model)?);
+    let mut cloud = crate::pose::filter::remove_invalid(&io::read_cloud(model)?);
     if cloud.len() < 10 {
         bail!(
             "{}: model cloud has only {} valid points",
-            args.model.display(),
+            model.display(),
             cloud.len()
         );
     }
@@ -168,7 +180,31 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
         bail!("--spacing must be positive and --voxel non-negative");
     }
     config.spacing = args.spacing;
-    let part = load_part(args, config)?;
+    let described = match (&args.cell, &args.part) {
+        (Some(cell), Some(name)) => {
+            let cell = CellDescription::load(cell)?;
+            let p = cell.part(name).cloned().ok_or_else(|| {
+                let known: Vec<&str> = cell.parts.iter().map(|p| p.name.as_str()).collect();
+                anyhow::anyhow!(
+                    "--part {name}: not a part of {} (parts: {})",
+                    cell.path.display(),
+                    known.join(", ")
+                )
+            })?;
+            Some(p)
+        }
+        _ => None,
+    };
+    let model = match (&args.model, &described) {
+        (Some(m), _) => m.clone(),
+        (None, Some(p)) => p.mesh.clone(),
+        (None, None) => bail!("give --model, or --cell and --part"),
+    };
+    let mut part = load_part(&model, args, config)?;
+    if let Some(p) = &described {
+        part.states = StateModel::from_description(p, args.spacing)
+            .map_err(|e| anyhow::anyhow!("--part {}: {e}", p.name))?;
+    }
     let scene_cloud = io::read_cloud(&args.scene)?;
     let mut scfg = SceneConfig {
         voxel: args.voxel,
@@ -196,11 +232,26 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
     };
     let loc = localize(&part, &scene, init.as_ref())?;
     let pose = Pose(loc.t_scene_model);
-    let (status, reason) = match &loc.verdict {
+    let (status, mut reason) = match &loc.verdict {
         Verdict::Found => ("found", None),
         Verdict::NotFound { reason } => ("not_found", Some(reason.clone())),
         Verdict::Ambiguous { reason } => ("ambiguous", Some(reason.clone())),
     };
+    let state = match (&part.states, &loc.verdict) {
+        (Some(states), Verdict::Found) => {
+            Some(states.assess(&scene, &loc.t_scene_model, &part.config.thresholds))
+        }
+        _ => None,
+    };
+    if let Some(r) = &state {
+        reason = match &r.verdict {
+            StateVerdict::Found { .. } => None,
+            StateVerdict::Ambiguous { reason, .. } => Some(format!("state ambiguous: {reason}")),
+            StateVerdict::Unrecognised { reason } => {
+                Some(format!("state not recognised: {reason}"))
+            }
+        };
+    }
     let doc = serde_json::json!({
         "pose": pose,
         "frame": "T_scene_model",
@@ -212,6 +263,10 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
         "hypotheses": loc.hypotheses,
         "layers": loc.layers,
     });
+    let mut doc = doc;
+    if let Some(r) = &state {
+        doc["state"] = serde_json::to_value(r)?;
+    }
     crate::cli::emit(json, &doc, || {
         let mut s = format!(
             "{status}: T_scene_model {pose}\nfitness {:.3}, inlier RMSE {:.3} mm, coverage {:.3}\n",
@@ -230,10 +285,51 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
                 l.rmse * 1e3
             );
         }
+        if let Some(r) = &state {
+            match &r.verdict {
+                StateVerdict::Found { state, confidence } => {
+                    s += &format!("state {state} (confidence {confidence:.2})\n")
+                }
+                StateVerdict::Ambiguous { .. } => s += "state ambiguous\n",
+                StateVerdict::Unrecognised { .. } => s += "state not recognised\n",
+            }
+            for e in &r.components {
+                let t = &e.tally;
+                s += &format!(
+                    "component {}: {}: {} measured, {} in free space, {} occluded, {} not measured of {} visible\n",
+                    e.component,
+                    match &e.presence {
+                        Presence::Present => "fitted".to_string(),
+                        Presence::Absent => "missing".to_string(),
+                        Presence::Undecided { why } => format!("undecided ({why})"),
+                    },
+                    t.explained,
+                    t.in_free_space,
+                    t.occluded,
+                    t.unmeasured,
+                    t.visible
+                );
+            }
+            for st in &r.states {
+                s += &format!(
+                    "state {}: fitness {:.3}, RMSE {:.3} mm, free space {:.3}{}\n",
+                    st.state,
+                    st.fitness,
+                    st.rmse_m * 1e3,
+                    st.free_space,
+                    if st.consistent {
+                        ", agrees with the evidence"
+                    } else {
+                        ""
+                    }
+                );
+            }
+        }
         s.trim_end().to_string()
     });
     match reason {
         None => Ok(()),
+        Some(r) if status == "found" => bail!("{}: {r}", args.scene.display()),
         Some(r) => bail!("{}: part {status}: {r}", args.scene.display()),
     }
 }

@@ -280,6 +280,7 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             &CellSceneOptions {
                 tool,
                 part: None,
+                part_state: None,
                 acm_samples: 1000,
                 seed: 1,
             },
@@ -348,6 +349,7 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             capture_joints: Some(q_capture.to_vec()),
             crop: Some(crop),
             dry_run: false,
+            previous_state: None,
         };
         let outcome = run_job(&rt, &req, &journal, &abort, |p: &Progress| match p {
             Progress::Started(_) => {}

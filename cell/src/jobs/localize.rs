@@ -6,6 +6,7 @@ use crate::pose::filter::CropBox;
 use crate::pose::icp::{default_layers, Layer, Method};
 use crate::pose::io;
 use crate::pose::localize::{localize, prepare_scene, Part, PartConfig, SceneConfig};
+use crate::pose::state::{StateModel, StateReport};
 use crate::pose::verify::Verdict;
 use crate::pose::visibility::with_image_size;
 use cell_types::cell::CellDescription;
@@ -71,8 +72,12 @@ pub fn build_part(cell: &CellDescription, name: &str) -> Result<Part, String> {
         layers,
         ..Default::default()
     };
-    Part::from_mesh(name, &mesh, Vec::new(), config)
-        .map_err(|e| format!("part {name}: {}: {e}", p.mesh.display()))
+    let spacing = config.spacing;
+    let mut part = Part::from_mesh(name, &mesh, Vec::new(), config)
+        .map_err(|e| format!("part {name}: {}: {e}", p.mesh.display()))?;
+    part.states = StateModel::from_description(p, spacing)
+        .map_err(|e| format!("{file}: parts.{name}: {e}"))?;
+    Ok(part)
 }
 
 /// `cloud` (camera frame) expressed in `base_link` through `T_base_camera`; normals rotated.
@@ -109,6 +114,10 @@ pub struct Located {
     pub hypotheses: usize,
     /// Scene points used after cropping and downsampling.
     pub scene_points: usize,
+    /// For a part with states: the state judged at the pose, the evidence for each component
+    /// and the score of each state.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub state: Option<StateReport>,
 }
 
 /// Why the part was not located.
@@ -145,6 +154,10 @@ pub fn locate(
     let loc = localize(part, &scene, None).map_err(|e| NotLocated::Error(e.to_string()))?;
     match loc.verdict {
         Verdict::Found => Ok(Located {
+            state: part
+                .states
+                .as_ref()
+                .map(|s| s.assess(&scene, &loc.t_scene_model, &part.config.thresholds)),
             part: part.name.clone(),
             t_base_part: cell_types::Pose(loc.t_scene_model),
             fitness: loc.score.fitness,

@@ -12,6 +12,7 @@ use super::execute::{self, Execution};
 use super::journal::{Event, Journal};
 use super::localize::{locate, Located, NotLocated};
 use super::runtime::CellRuntime;
+use crate::pose::state::StateVerdict;
 use cell_types::cell::{CellDescription, Mount};
 use cell_types::Pose;
 use drivers::sensor::Frame;
@@ -51,6 +52,10 @@ pub struct JobRequest {
     /// Validate and time only; move nothing.
     #[serde(default)]
     pub dry_run: bool,
+    /// For a part with states: the state it left the previous station in. The state found
+    /// must be this one or one the part's state graph lets follow it.
+    #[serde(default)]
+    pub previous_state: Option<String>,
 }
 
 /// The stages, in order.
@@ -186,6 +191,14 @@ pub enum JobError {
     PartNotFound { part: String, reason: String },
     #[error("program: {0}")]
     Program(String),
+    #[error(
+        "part `{part}`: {message}; program `{program}` was not run, nothing was sent to the robot"
+    )]
+    WrongState {
+        part: String,
+        program: String,
+        message: String,
+    },
     #[error("program `{program}` failed validation ({violations} violations): {first}; nothing was sent to the robot")]
     ValidationFailed {
         program: String,
@@ -216,6 +229,7 @@ impl JobError {
             JobError::Capture(_) => "capture",
             JobError::PartNotFound { .. } => "part_not_found",
             JobError::Program(_) => "program",
+            JobError::WrongState { .. } => "wrong_state",
             JobError::ValidationFailed { .. } => "validation_failed",
             JobError::Collision { .. } => "collision",
             JobError::Motion(_) => "motion",
@@ -240,6 +254,88 @@ fn append(
     j.append(id, event, stage, data)
         .map(|_| ())
         .map_err(|e| JobError::Journal(e.to_string()))
+}
+
+/// The state of `part` found by the localize stage, if it has states, checked against what
+/// program `program` is valid for and, with `previous`, against the part's state graph. An
+/// ambiguous or unrecognised state refuses the job with the evidence that could not decide.
+fn state_gate(
+    cell: &CellDescription,
+    program: &str,
+    part: &str,
+    previous: Option<&str>,
+    loc: &Located,
+) -> Result<Option<String>, JobError> {
+    let Some(report) = &loc.state else {
+        return Ok(None);
+    };
+    let refuse = |message: String| JobError::WrongState {
+        part: part.to_string(),
+        program: program.to_string(),
+        message,
+    };
+    let state = match &report.verdict {
+        StateVerdict::Found { state, .. } => state,
+        StateVerdict::Ambiguous { reason, .. } => {
+            return Err(refuse(format!("its state is ambiguous: {reason}")))
+        }
+        StateVerdict::Unrecognised { reason } => {
+            return Err(refuse(format!("its state is not recognised: {reason}")))
+        }
+    };
+    let (Some(desc), Some(pref)) = (cell.part(part), cell.program(program)) else {
+        return Ok(Some(state.clone()));
+    };
+    if !pref.valid_for(state) {
+        let found = desc
+            .state(state)
+            .map(|s| s.components.clone())
+            .unwrap_or_default();
+        let why: Vec<String> = pref
+            .states
+            .iter()
+            .filter_map(|v| desc.state(v))
+            .map(|v| {
+                let missing: Vec<&str> = v
+                    .components
+                    .iter()
+                    .filter(|c| !found.contains(c))
+                    .map(String::as_str)
+                    .collect();
+                let unexpected: Vec<&str> = found
+                    .iter()
+                    .filter(|c| !v.components.contains(c))
+                    .map(String::as_str)
+                    .collect();
+                let mut d = Vec::new();
+                if !missing.is_empty() {
+                    d.push(format!("missing {}", missing.join(", ")));
+                }
+                if !unexpected.is_empty() {
+                    d.push(format!("unexpected {}", unexpected.join(", ")));
+                }
+                format!("against `{}`: {}", v.name, d.join(", "))
+            })
+            .collect();
+        return Err(refuse(format!(
+            "found in state `{state}`, but the program is valid for {} only ({})",
+            pref.states.join(", "),
+            why.join("; ")
+        )));
+    }
+    if let Some(prev) = previous {
+        if !desc.may_follow(prev, state) {
+            return Err(refuse(format!(
+                "found in state `{state}`, which cannot follow its previous state `{prev}` (transitions: {})",
+                desc.transitions
+                    .iter()
+                    .map(|[a, b]| format!("{a} → {b}"))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )));
+        }
+    }
+    Ok(Some(state.clone()))
 }
 
 /// The program named `name` with its tool and part, checked against the cell (as `cell check`
@@ -417,6 +513,7 @@ async fn scene_of(
     rt: &CellRuntime,
     tool: Option<String>,
     part: Option<(String, Isometry3<f64>)>,
+    part_state: Option<String>,
 ) -> Result<(Scene, ArmKinematics, Isometry3<f64>), JobError> {
     let cell = rt.cell.clone();
     let acm_samples = rt.limits.acm_samples;
@@ -426,6 +523,7 @@ async fn scene_of(
             &CellSceneOptions {
                 tool,
                 part,
+                part_state,
                 acm_samples,
                 seed: 1,
             },
@@ -590,6 +688,23 @@ async fn stages<P: FnMut(&Progress)>(
     // capture + localize (programs in a part frame only)
     let mut capture = None;
     let mut located = None;
+    let mut part_state = None;
+    if let (Some(prev), Some(part)) = (&req.previous_state, &part_name) {
+        let desc = rt.cell.part(part);
+        if desc.is_none_or(|p| p.state(prev).is_none()) {
+            let known: Vec<&str> = desc
+                .map(|p| p.states.iter().map(|s| s.name.as_str()).collect())
+                .unwrap_or_default();
+            return Err(JobError::Request(format!(
+                "previous_state `{prev}`: part `{part}` has no such state (states: {})",
+                if known.is_empty() {
+                    "none".into()
+                } else {
+                    known.join(", ")
+                }
+            )));
+        }
+    }
     if let Some(part) = &part_name {
         let sensor_name = pick_sensor(rt, req)?;
         let calib = rt.calibration.get(&sensor_name).ok_or_else(|| {
@@ -615,7 +730,7 @@ async fn stages<P: FnMut(&Progress)>(
             )));
         }
         run.start(Stage::Capture)?;
-        let (scene0, arm0, _) = scene_of(rt, tool.clone(), None).await?;
+        let (scene0, arm0, _) = scene_of(rt, tool.clone(), None, None).await?;
         if let Some(qc) = &req.capture_joints {
             if calib.mount != Mount::Flange {
                 return Err(JobError::Request(format!(
@@ -685,6 +800,13 @@ async fn stages<P: FnMut(&Progress)>(
             },
         })?;
         run.finish(serde_json::to_value(&loc).unwrap_or(Value::Null))?;
+        part_state = state_gate(
+            &rt.cell,
+            &req.program,
+            part,
+            req.previous_state.as_deref(),
+            &loc,
+        )?;
         capture = Some(cap);
         located = Some(loc);
     }
@@ -695,7 +817,7 @@ async fn stages<P: FnMut(&Progress)>(
     let part = part_name
         .clone()
         .zip(located.as_ref().map(|l| *l.t_base_part.iso()));
-    let (scene, arm, tool_tcp) = scene_of(rt, tool.clone(), part.clone()).await?;
+    let (scene, arm, tool_tcp) = scene_of(rt, tool.clone(), part.clone(), part_state).await?;
     let (scene, arm) = (Arc::new(scene), Arc::new(arm));
     let program = Arc::new(program);
     let t_flange_tcp = program.tcp.as_ref().map_or(tool_tcp, |p| *p.iso());

@@ -290,6 +290,9 @@ pub struct Part {
     /// For a near-planar part, its two large faces: global registration matches their
     /// silhouettes with the scene's planar patches instead of voting with point pairs.
     planar: Option<PlanarPart>,
+    /// The part's states, when it has several: the model above is its base (in every state),
+    /// and the state is judged at the pose found on it.
+    pub states: Option<super::state::StateModel>,
 }
 
 impl Part {
@@ -335,6 +338,7 @@ impl Part {
             ppf: None,
             ppf_cache: OnceLock::new(),
             coarse,
+            states: None,
         })
     }
 

@@ -104,16 +104,35 @@ pub fn score(
     score_with_depth(model, target, t_scene_model, th, view, None)
 }
 
-/// Score `model` at `t_scene_model` against `target`; with `depth` (the measured depth along
-/// each ray), model points in free space and occluded ones are counted.
-pub fn score_with_depth(
+/// What the visible points of a model at one pose met in the scene (counts of points).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Tally {
+    /// Predicted visible: in the image, facing the sensor, not hidden by the model itself.
+    pub visible: usize,
+    /// Explained by a scene point (within the inlier distance of its surface).
+    pub explained: usize,
+    /// Sum of the squared distances of the explained points (m²).
+    #[serde(skip)]
+    pub sum_d2: f64,
+    /// Not explained, and behind the measured surface on their ray.
+    pub occluded: usize,
+    /// Not explained, and in front of the measured surface: where the sensor saw empty space.
+    pub in_free_space: usize,
+    /// Not explained, on a ray the capture did not measure.
+    pub unmeasured: usize,
+}
+
+/// Classify the visible points of `model` at `t_scene_model` against `target` and, with
+/// `depth`, against the measured depth along each ray (without it an unexplained point is
+/// only unexplained).
+pub fn tally(
     model: &Model,
     target: &Target,
     t_scene_model: &Isometry3<f64>,
     th: &Thresholds,
     view: Option<&View>,
     depth: Option<&DepthMap>,
-) -> Score {
+) -> Tally {
     let visible = model.visible(t_scene_model, view);
     // A model point on the measured surface is up to about one scene spacing from the nearest
     // point of a voxel-downsampled scene (4.9 mm for the 1 m door), whatever the accuracy of the
@@ -128,7 +147,7 @@ pub fn score_with_depth(
     let d2max = (reach * reach) as f32;
     let off_max2 = th.inlier_distance * th.inlier_distance;
     // (hits, sum of squared distances, occluded, in free space, unmeasured)
-    let (hits, sum, occluded, free, unmeasured) = visible
+    let (explained, sum_d2, occluded, in_free_space, unmeasured) = visible
         .par_iter()
         .map(|&i| {
             let p = model.points[i];
@@ -173,8 +192,36 @@ pub fn score_with_depth(
     // part larger than the field of view (the 1 m door seen from 0.6 m) would otherwise fail
     // on what the sensor cannot see. `coverage` (explained over the whole model) still bounds
     // a pose that only grazes the measured region.
-    let seen = visible.len() - occluded;
-    let judged = visible.len() - unmeasured;
+    Tally {
+        visible: visible.len(),
+        explained,
+        sum_d2,
+        occluded,
+        in_free_space,
+        unmeasured,
+    }
+}
+
+/// Score `model` at `t_scene_model` against `target`; with `depth` (the measured depth along
+/// each ray), model points in free space and occluded ones are counted.
+pub fn score_with_depth(
+    model: &Model,
+    target: &Target,
+    t_scene_model: &Isometry3<f64>,
+    th: &Thresholds,
+    view: Option<&View>,
+    depth: Option<&DepthMap>,
+) -> Score {
+    let Tally {
+        visible,
+        explained: hits,
+        sum_d2: sum,
+        occluded,
+        in_free_space: free,
+        unmeasured,
+    } = tally(model, target, t_scene_model, th, view, depth);
+    let seen = visible - occluded;
+    let judged = visible - unmeasured;
     Score {
         fitness: if judged == 0 {
             0.0
@@ -187,7 +234,7 @@ pub fn score_with_depth(
             (sum / hits as f64).sqrt()
         },
         coverage: hits as f64 / model.points.len().max(1) as f64,
-        visible_points: visible.len(),
+        visible_points: visible,
         free_space: if seen == 0 {
             0.0
         } else {

@@ -36,6 +36,10 @@ pub struct JobRequest {
     pub program: String,
     #[serde(default)]
     pub part: Option<String>,
+    /// For a part with states: the state it left the previous station in (the state found
+    /// must be it or follow it in the part's state graph).
+    #[serde(default)]
+    pub previous_state: Option<String>,
 }
 
 /// Why a job was not started or aborted.

@@ -62,6 +62,7 @@ pub async fn execute(
         capture_joints: None,
         crop: None,
         dry_run: false,
+        previous_state: request.previous_state.clone(),
     };
     let (tx, rx) = watch::channel(false);
     let mut ab = abort.clone();

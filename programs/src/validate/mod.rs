@@ -55,7 +55,8 @@ pub struct Scene {
     pub model: CollisionModel,
     /// `T_root_base`: the arm chain's base frame in the URDF root (where the model lives).
     pub t_root_base: Isometry3<f64>,
-    /// Name of the located part's obstacle body, checked with `part_margin`.
+    /// Name of the located part's obstacle body, checked with `part_margin` (as are its fitted
+    /// components, `<part body>/<component>`).
     pub part_body: Option<String>,
     /// Robot joint-vector index of each arm chain joint.
     chain_to_robot: Vec<usize>,
@@ -91,7 +92,10 @@ impl Scene {
         let pair_is_part = (0..model.pair_count())
             .map(|k| {
                 let (_, b, _) = model.pair_bodies(k);
-                part_body.as_deref() == Some(model.bodies()[b].name.as_str())
+                let name = model.bodies()[b].name.as_str();
+                part_body.as_deref().is_some_and(|p| {
+                    name == p || name.strip_prefix(p).is_some_and(|r| r.starts_with('/'))
+                })
             })
             .collect();
         Ok(Scene {

@@ -15,12 +15,16 @@ pub struct CellSceneOptions {
     pub tool: Option<String>,
     /// The located part: its `[[parts]] name` and `T_base_part`.
     pub part: Option<(String, Isometry3<f64>)>,
+    /// The state the part was found in (one of its `states`): its components join the part's
+    /// body. `None`: the base mesh alone.
+    pub part_state: Option<String>,
     /// Random configurations for the never/always-colliding self pairs (0: adjacency only).
     pub acm_samples: usize,
     pub seed: u64,
 }
 
-/// The body name of a located part in the collision model.
+/// The body name of a located part in the collision model; its fitted components are
+/// `part:<part>/<component>`, checked with the part's margin too.
 pub fn part_body_name(part: &str) -> String {
     format!("part:{part}")
 }
@@ -77,6 +81,32 @@ pub fn cell_scene(
             },
             pose: t_root_base * t_base_part,
         });
+        if let Some(state) = &options.part_state {
+            let st = part.state(state).ok_or_else(|| {
+                let known: Vec<&str> = part.states.iter().map(|s| s.name.as_str()).collect();
+                format!(
+                    "part `{name}` has no state `{state}` (states: {})",
+                    if known.is_empty() {
+                        "none".to_string()
+                    } else {
+                        known.join(", ")
+                    }
+                )
+            })?;
+            for c in &st.components {
+                let comp = part
+                    .component(c)
+                    .ok_or_else(|| format!("{file}: parts.{name}: no component `{c}`"))?;
+                obstacles.push(Obstacle {
+                    name: format!("{body}/{c}"),
+                    geometry: GeometrySpec::Mesh {
+                        path: comp.mesh.clone(),
+                        scale: [1.0; 3],
+                    },
+                    pose: t_root_base * t_base_part * comp.pose.iso(),
+                });
+            }
+        }
         part_body = Some(body);
     }
     let flange = &cell.robot.flange_link;
