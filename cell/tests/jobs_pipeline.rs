@@ -278,17 +278,8 @@ async fn refusals_bad_calibration_empty_volume_and_unknown_program() {
     f.sim.shutdown();
 }
 
-/// The joints `cell demo --seed 3` captures the box from, and the demo's work volume of the box
-/// (`base_link`): they cover the box over its whole `[sim]` spread.
-const BOX_CAPTURE_Q: [f64; 6] = [
-    -2.7634316972904722,
-    -2.543298877562459,
-    0.3643052119613168,
-    -2.3706689093225792,
-    1.5425578862911005,
-    -2.763054531408242,
-];
-const BOX_CROP: [f64; 6] = [0.4738, -0.0906, -0.046, 0.9803, 0.3793, 0.18];
+#[path = "support/box_view.rs"]
+mod box_view;
 
 /// The demo cell with the box spawned in `state`.
 fn cell_with_box_in(name: &str, state: &str) -> (CellDescription, PathBuf) {
@@ -307,8 +298,8 @@ fn cell_with_box_in(name: &str, state: &str) -> (CellDescription, PathBuf) {
 
 fn box_request(previous_state: Option<&str>) -> JobRequest {
     JobRequest {
-        capture_joints: Some(BOX_CAPTURE_Q.to_vec()),
-        crop: Some(BOX_CROP),
+        capture_joints: Some(box_view::CAPTURE_Q.to_vec()),
+        crop: Some(box_view::crop6()),
         previous_state: previous_state.map(String::from),
         ..request("box_spray")
     }
@@ -363,7 +354,7 @@ async fn a_part_in_the_wrong_state_is_refused_with_the_component_named() {
     );
     // the robot is where the capture left it
     let q = f.sim.emulator().state().actual_q;
-    assert!(max_diff(&q, &BOX_CAPTURE_Q) < 1e-3, "{q:?}");
+    assert!(max_diff(&q, &box_view::CAPTURE_Q) < 1e-3, "{q:?}");
     // journaled with the evidence: the localize stage holds the state report
     {
         let j = f.journal.lock().unwrap();

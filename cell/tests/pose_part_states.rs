@@ -12,25 +12,13 @@ use cell_types::Pose;
 use nalgebra::Isometry3;
 use sim::cell::GroundTruth;
 use sim::sensors::SimSensorDevice;
-use sim::world::World;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
-/// The joints `cell demo --seed 3` captures the box from (its capture-view planner's choice).
-const CAPTURE_Q: [f64; 6] = [
-    -2.7634316972904722,
-    -2.543298877562459,
-    0.3643052119613168,
-    -2.3706689093225792,
-    1.5425578862911005,
-    -2.763054531408242,
-];
+#[path = "support/box_view.rs"]
+mod box_view;
 
-/// The demo's work volume of the box (`base_link` min and max corners).
-const CROP: ([f64; 3], [f64; 3]) = (
-    [0.47383157713493557, -0.090575337902325, -0.046],
-    [0.980259014117685, 0.3793028635004542, 0.18000000298023225],
-);
+use box_view::{world_with_box_in, CROP};
 
 fn demo_cell() -> CellDescription {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
@@ -43,15 +31,7 @@ fn render_box_in(
     cell: &CellDescription,
     state: &str,
 ) -> (sim::sensors::Capture, Isometry3<f64>, Isometry3<f64>) {
-    let mut cell = cell.clone();
-    for p in &mut cell.sim.as_mut().unwrap().part_placement {
-        if p.part == "box" {
-            p.state = Some(state.into());
-        }
-    }
-    let mut world = World::new(&cell, Some(3)).unwrap();
-    world.set_joint_targets(&CAPTURE_Q).unwrap();
-    world.step(0.0);
+    let world = world_with_box_in(cell, state, 3);
     let truth = GroundTruth::of(&world);
     assert_eq!(truth.part_states["box"], state);
     let t_base_part = *truth.parts["box"].iso();

@@ -36,8 +36,16 @@ fn text(r: &DemoReport) -> String {
     let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.4}"));
     for p in &r.parts {
         s += &format!(
-            "{}: localization {} mm, {}°; path {} mm; {}{}\n",
+            "{}: {}localization {} mm, {}°; path {} mm; {}{}\n",
             p.name,
+            match (&p.state, &p.state_true) {
+                (_, None) => String::new(),
+                (Some(a), Some(b)) if a == b => format!("state {a} (right); "),
+                (a, Some(b)) => format!(
+                    "state {} (spawned {b}); ",
+                    a.as_deref().unwrap_or("not decided")
+                ),
+            },
             f(p.localization_error_mm),
             f(p.localization_error_deg),
             f(p.path_error_mm),

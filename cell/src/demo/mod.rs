@@ -105,6 +105,10 @@ pub struct PartResult {
     pub t_base_part_estimated: Option<Pose>,
     #[serde(rename = "T_base_part_true")]
     pub t_base_part_true: Pose,
+    /// For a part with states: the state the localize stage found, and the one it was spawned
+    /// in (the part only passes when they agree).
+    pub state: Option<String>,
+    pub state_true: Option<String>,
     pub stages: BTreeMap<String, f64>,
     pub error: Option<String>,
     pub pass: bool,
@@ -328,6 +332,8 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             min_clearance_m: None,
             t_base_part_estimated: None,
             t_base_part_true: truth,
+            state: None,
+            state_true: gt.part_states.get(part).cloned(),
             stages: BTreeMap::new(),
             error: None,
             pass: false,
@@ -389,6 +395,7 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
         }
         result.pass = result.error.is_none()
             && result.executed
+            && result.state == result.state_true
             && result
                 .localization_error_mm
                 .is_some_and(|v| v <= BAR_LOCALIZATION_MM)
@@ -483,11 +490,23 @@ fn stage_note(stage: crate::jobs::Stage, data: &Value) -> String {
     use crate::jobs::Stage;
     match stage {
         Stage::Capture => format!(", {} valid points", data["valid_points"]),
-        Stage::Localize => format!(
-            ", fitness {:.3}, RMSE {:.3} mm",
-            data["fitness"].as_f64().unwrap_or(f64::NAN),
-            data["rmse_m"].as_f64().unwrap_or(f64::NAN) * 1e3
-        ),
+        Stage::Localize => {
+            let state = &data["state"];
+            format!(
+                ", fitness {:.3}, RMSE {:.3} mm{}",
+                data["fitness"].as_f64().unwrap_or(f64::NAN),
+                data["rmse_m"].as_f64().unwrap_or(f64::NAN) * 1e3,
+                match state["status"].as_str() {
+                    Some("found") => format!(
+                        ", state {} (confidence {:.2})",
+                        state["state"].as_str().unwrap_or("?"),
+                        state["confidence"].as_f64().unwrap_or(f64::NAN)
+                    ),
+                    Some(other) => format!(", state {other}"),
+                    None => String::new(),
+                }
+            )
+        }
         Stage::Validate => format!(
             ", pass {}, min clearance {:.1} mm",
             data["pass"],
@@ -711,6 +730,7 @@ fn evaluate_part(
         r.localization_error_mm = Some(m * 1e3);
         r.localization_error_deg = Some(rad.to_degrees());
         r.t_base_part_estimated = Some(l.t_base_part);
+        r.state = l.state.as_ref().and_then(|s| s.state()).map(String::from);
     }
     let Some(ex) = &o.execution else {
         return Ok(());

@@ -93,8 +93,8 @@ pub struct StateScore {
 #[derive(Clone, Debug, PartialEq, Serialize)]
 #[serde(tag = "status", rename_all = "snake_case")]
 pub enum StateVerdict {
-    /// `confidence`: the weakest share of agreeing evidence over the components that tell
-    /// this state from the others.
+    /// `confidence`: the weakest share of agreeing evidence over the decided components that
+    /// tell this state from the others.
     Found { state: String, confidence: f64 },
     /// More than one state agrees with the evidence.
     Ambiguous {
@@ -287,10 +287,13 @@ impl StateModel {
         let candidates: Vec<&StateDef> = self.states.iter().filter(|s| agrees(s)).collect();
         let verdict = match candidates.as_slice() {
             [one] => {
-                // The components that tell `one` from some other state, and how clearly.
+                // The decided components that tell `one` from some other state, and how
+                // clearly (an undecided one did not decide anything: the others excluded
+                // every other state).
                 let confidence = components
                     .iter()
                     .enumerate()
+                    .filter(|(_, e)| !matches!(e.presence, Presence::Undecided { .. }))
                     .filter(|(i, _)| {
                         let fitted = one.components.contains(i);
                         self.states
