@@ -41,6 +41,8 @@ pub const AGREEMENT: f64 = 0.75;
 pub struct StateModel {
     components: Vec<ComponentModel>,
     states: Vec<StateDef>,
+    /// The separation used (m): [`SEPARATION`], or three model spacings when larger.
+    separation: f64,
 }
 
 struct ComponentModel {
@@ -220,12 +222,11 @@ impl StateModel {
                 components: idx,
             });
         }
-        Ok(Some(StateModel { components, states }))
-    }
-
-    /// The state names, in declaration order.
-    pub fn state_names(&self) -> impl Iterator<Item = &str> {
-        self.states.iter().map(|s| s.name.as_str())
+        Ok(Some(StateModel {
+            components,
+            states,
+            separation,
+        }))
     }
 
     /// Judge every component and state with the part at `t_scene_part` in `scene`.
@@ -246,7 +247,8 @@ impl StateModel {
                         component: c.name.clone(),
                         presence: Presence::Undecided {
                             why: format!(
-                                "none of its surface is more than {SEPARATION} m from the rest of the part"
+                                "none of its surface is more than {:.1} mm from the rest of the part",
+                                self.separation * 1e3
                             ),
                         },
                         tally: Tally::default(),
