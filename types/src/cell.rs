@@ -346,6 +346,23 @@ impl Part {
         self.states.iter().find(|s| s.name == name)
     }
 
+    /// The state named `name`, or why there is none: "part `box` has no such state `x`
+    /// (states: bare, bracket, complete)".
+    pub fn require_state(&self, name: &str) -> Result<&PartState, String> {
+        self.state(name).ok_or_else(|| {
+            let known: Vec<&str> = self.states.iter().map(|s| s.name.as_str()).collect();
+            format!(
+                "part `{}` has no such state `{name}` (states: {})",
+                self.name,
+                if known.is_empty() {
+                    "none".to_string()
+                } else {
+                    known.join(", ")
+                }
+            )
+        })
+    }
+
     /// The component named `name`.
     pub fn component(&self, name: &str) -> Option<&Component> {
         self.components.iter().find(|c| c.name == name)
@@ -704,14 +721,8 @@ impl CellDescription {
                     .as_deref()
                     .and_then(|n| self.part(n))
                     .ok_or_else(|| doc.error(&field, "states need the program's `part`".into()))?;
-                let names: Vec<&str> = part.states.iter().map(|s| s.name.as_str()).collect();
-                if names.is_empty() {
-                    return Err(
-                        doc.error(&field, format!("part `{}` declares no states", part.name))
-                    );
-                }
                 for (j, s) in p.states.iter().enumerate() {
-                    known(doc, &format!("{field}[{j}]"), "state", s, &names)?;
+                    known_state(doc, &field, &format!("{field}[{j}]"), part, s)?;
                 }
             }
         }
@@ -724,14 +735,8 @@ impl CellDescription {
                 };
                 known(doc, &field, "part", &p.part, &part_names)?;
                 if let (Some(state), Some(part)) = (&p.state, self.part(&p.part)) {
-                    let names: Vec<&str> = part.states.iter().map(|s| s.name.as_str()).collect();
                     let field = format!("{}.state", field.strip_suffix(".part").unwrap_or(&field));
-                    if names.is_empty() {
-                        return Err(
-                            doc.error(&field, format!("part `{}` declares no states", part.name))
-                        );
-                    }
-                    known(doc, &field, "state", state, &names)?;
+                    known_state(doc, &field, &field, part, state)?;
                 }
             }
         }
@@ -753,6 +758,22 @@ impl CellDescription {
     pub fn program(&self, name: &str) -> Option<&ProgramRef> {
         self.programs.iter().find(|p| p.name == name)
     }
+}
+
+/// `state` must be a state of `part`: `field` names the list (or value) that refers to states,
+/// `item` the entry itself.
+fn known_state(
+    doc: &Located,
+    field: &str,
+    item: &str,
+    part: &Part,
+    state: &str,
+) -> Result<(), DescriptionError> {
+    if part.states.is_empty() {
+        return Err(doc.error(field, format!("part `{}` declares no states", part.name)));
+    }
+    let names: Vec<&str> = part.states.iter().map(|s| s.name.as_str()).collect();
+    known(doc, item, "state", state, &names)
 }
 
 /// The components, states and state graph of part `i`: names unique and known, every component

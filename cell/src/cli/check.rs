@@ -147,14 +147,8 @@ pub fn run(args: &CheckArgs, json: bool) -> anyhow::Result<()> {
                     .cloned()
                     .unwrap_or_else(|| p.states[0].name.clone()),
             };
-            if p.state(&state).is_none() {
-                let known: Vec<&str> = p.states.iter().map(|s| s.name.as_str()).collect();
-                bail!(
-                    "--part-state {state}: part `{}` has no such state (states: {})",
-                    p.name,
-                    known.join(", ")
-                );
-            }
+            p.require_state(&state)
+                .map_err(|e| anyhow::anyhow!("--part-state {state}: {e}"))?;
             if !pref.valid_for(&state) {
                 bail!(
                     "--part-state {state}: program `{}` is only valid for state(s) {} of part `{}` ({cell_file})",

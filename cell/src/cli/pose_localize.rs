@@ -202,7 +202,7 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
     };
     let mut part = load_part(&model, args, config)?;
     if let Some(p) = &described {
-        part.states = StateModel::from_description(p, args.spacing)
+        part.states = StateModel::from_description(p, &part.model, args.spacing)
             .map_err(|e| anyhow::anyhow!("--part {}: {e}", p.name))?;
     }
     let scene_cloud = io::read_cloud(&args.scene)?;
@@ -252,7 +252,7 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
             }
         };
     }
-    let doc = serde_json::json!({
+    let mut doc = serde_json::json!({
         "pose": pose,
         "frame": "T_scene_model",
         "status": status,
@@ -263,7 +263,6 @@ pub fn run(args: &LocalizeArgs, json: bool) -> anyhow::Result<()> {
         "hypotheses": loc.hypotheses,
         "layers": loc.layers,
     });
-    let mut doc = doc;
     if let Some(r) = &state {
         doc["state"] = serde_json::to_value(r)?;
     }

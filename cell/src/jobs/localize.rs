@@ -75,7 +75,7 @@ pub fn build_part(cell: &CellDescription, name: &str) -> Result<Part, String> {
     let spacing = config.spacing;
     let mut part = Part::from_mesh(name, &mesh, Vec::new(), config)
         .map_err(|e| format!("part {name}: {}: {e}", p.mesh.display()))?;
-    part.states = StateModel::from_description(p, spacing)
+    part.states = StateModel::from_description(p, &part.model, spacing)
         .map_err(|e| format!("{file}: parts.{name}: {e}"))?;
     Ok(part)
 }

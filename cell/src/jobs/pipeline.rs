@@ -690,19 +690,9 @@ async fn stages<P: FnMut(&Progress)>(
     let mut located = None;
     let mut part_state = None;
     if let (Some(prev), Some(part)) = (&req.previous_state, &part_name) {
-        let desc = rt.cell.part(part);
-        if desc.is_none_or(|p| p.state(prev).is_none()) {
-            let known: Vec<&str> = desc
-                .map(|p| p.states.iter().map(|s| s.name.as_str()).collect())
-                .unwrap_or_default();
-            return Err(JobError::Request(format!(
-                "previous_state `{prev}`: part `{part}` has no such state (states: {})",
-                if known.is_empty() {
-                    "none".into()
-                } else {
-                    known.join(", ")
-                }
-            )));
+        // resolve_program checked that the part is the cell's
+        if let Some(Err(e)) = rt.cell.part(part).map(|p| p.require_state(prev)) {
+            return Err(JobError::Request(format!("previous_state `{prev}`: {e}")));
         }
     }
     if let Some(part) = &part_name {

@@ -143,22 +143,23 @@ fn model_of(points: Vec<[f32; 3]>, normals: Vec<[f32; 3]>, what: &str) -> Result
 }
 
 impl StateModel {
-    /// From a part of the cell description (meshes read from its paths), sampled at `spacing`
-    /// (m). `None` for a part without states.
+    /// From a part of the cell description whose base mesh is already sampled as `base` (the
+    /// localization model, frame `part`); its components are read from their paths and sampled
+    /// at `spacing` (m), the base's. `None` for a part without states.
     pub fn from_description(
         part: &PartDescription,
+        base: &Model,
         spacing: f64,
     ) -> Result<Option<StateModel>, String> {
         if part.states.is_empty() {
             return Ok(None);
         }
-        let read = |path: &std::path::Path| {
-            io::read_mesh(path, 1.0).map_err(|e| format!("{}: {e}", path.display()))
-        };
-        let base = sample(&read(&part.mesh)?, spacing, &part.name)?;
+        let base: Samples = (base.points.clone(), base.normals.clone());
         let mut samples = Vec::with_capacity(part.components.len());
         for c in &part.components {
-            let mesh = read(&c.mesh)?.transformed(c.pose.iso());
+            let mesh = io::read_mesh(&c.mesh, 1.0)
+                .map_err(|e| format!("{}: {e}", c.mesh.display()))?
+                .transformed(c.pose.iso());
             samples.push(sample(
                 &mesh,
                 spacing,

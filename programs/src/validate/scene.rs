@@ -82,17 +82,7 @@ pub fn cell_scene(
             pose: t_root_base * t_base_part,
         });
         if let Some(state) = &options.part_state {
-            let st = part.state(state).ok_or_else(|| {
-                let known: Vec<&str> = part.states.iter().map(|s| s.name.as_str()).collect();
-                format!(
-                    "part `{name}` has no state `{state}` (states: {})",
-                    if known.is_empty() {
-                        "none".to_string()
-                    } else {
-                        known.join(", ")
-                    }
-                )
-            })?;
+            let st = part.require_state(state)?;
             for c in &st.components {
                 let comp = part
                     .component(c)

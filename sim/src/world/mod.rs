@@ -389,10 +389,12 @@ impl World {
                 .as_deref()
                 .or(part.states.first().map(|s| s.name.as_str()));
             if let Some(state) = state {
-                let st = part.state(state).ok_or_else(|| WorldError::Description {
-                    field: "sim.part_placement.state".into(),
-                    message: format!("part `{}` has no state `{state}`", part.name),
-                })?;
+                let st = part
+                    .require_state(state)
+                    .map_err(|message| WorldError::Description {
+                        field: "sim.part_placement.state".into(),
+                        message,
+                    })?;
                 for c in &st.components {
                     let comp = part.component(c).ok_or_else(|| WorldError::Description {
                         field: format!("parts.{}.states.{state}", part.name),
