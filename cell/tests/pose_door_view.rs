@@ -2,7 +2,7 @@
 //! near edge and both rims outside the image): the job's localize stage finds it from global
 //! registration within the pose bar. Its skin is a cylinder patch, which slides freely along
 //! the cylinder's axis under point-to-plane ICP; only the far edge, with nothing measured past
-//! it, says where it stops (`cell::pose::slide`).
+//! it, says where it stops (`cell::pose::slide`, then `cell::pose::surface_end`).
 
 use cell::jobs::localize::{build_part, locate};
 use cell::pose::metrics::pose_error;
@@ -45,29 +45,33 @@ fn the_door_larger_than_the_view_is_found_within_the_bar() {
     let t_base_camera = *truth.sensors["zivid"].t_base_camera.iso();
     let world = Arc::new(Mutex::new(world));
     let mut zivid = SimSensorDevice::new(world, "zivid", None).unwrap();
-    let (capture, _) = zivid.render_capture().unwrap();
-
     let part = build_part(&cell, "door").unwrap();
-    let found = locate(
-        &part,
-        &capture.cloud,
-        Some(&capture.intrinsics),
-        &t_base_camera,
-        Some(CROP),
-    )
-    .unwrap_or_else(|e| panic!("door not located: {e:?}"));
-    let (dt, dr) = pose_error(found.t_base_part.iso(), &t_base_part);
-    eprintln!(
-        "door: {:.3} mm / {:.4} deg, fitness {:.3}, {} hypotheses",
-        dt * 1e3,
-        dr.to_degrees(),
-        found.fitness,
-        found.hypotheses
-    );
-    assert!(
-        dt <= 0.0005 && dr.to_degrees() <= 0.1,
-        "door {:.3} mm / {:.4} deg from the truth (bar 0.5 mm / 0.1 deg)",
-        dt * 1e3,
-        dr.to_degrees()
-    );
+    // Three frames of the sensor's noise: the slide search alone left them 0.4, 2.0 and 0.2 mm
+    // off along the axis; measured at the skin's end they are all within 0.05 mm.
+    for frame in 0..3 {
+        let (capture, _) = zivid.render_capture().unwrap();
+        let found = locate(
+            &part,
+            &capture.cloud,
+            Some(&capture.intrinsics),
+            &t_base_camera,
+            Some(CROP),
+        )
+        .unwrap_or_else(|e| panic!("frame {frame}: door not located: {e:?}"));
+        let (dt, dr) = pose_error(found.t_base_part.iso(), &t_base_part);
+        eprintln!(
+            "frame {frame}: door {:.3} mm / {:.4} deg, fitness {:.3}, {} hypotheses",
+            dt * 1e3,
+            dr.to_degrees(),
+            found.fitness,
+            found.hypotheses
+        );
+        assert!(
+            dt <= 0.0001 && dr.to_degrees() <= 0.01,
+            "frame {frame}: door {:.3} mm / {:.4} deg from the truth (bar 0.5 mm / 0.1 deg; \
+             0.1 mm / 0.01 deg since the end is measured)",
+            dt * 1e3,
+            dr.to_degrees()
+        );
+    }
 }

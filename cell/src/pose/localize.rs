@@ -15,10 +15,12 @@ use super::planar::PlanarPart;
 use super::ppf::{self, PpfModel};
 use super::sample::{sample_surface_spacing, SampleError};
 use super::slide;
+use super::surface_end;
 use super::verify::{accept, decide, score_with_depth, Score, Thresholds, Verdict};
 use super::visibility::View;
 use cell_types::PointCloud;
 use nalgebra::Isometry3;
+use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
 
@@ -79,10 +81,17 @@ pub struct PreparedScene {
     /// voxel (1.2 mm on average at the door's 4.9 mm), which that search, set by the end of the
     /// surface, would take for a shift.
     pub surface: Target,
+    /// The cropped capture's valid points, thinned by a stride to at most [`MEASURED_POINTS`]:
+    /// the end of a surface along a motion ICP cannot see is measured on them
+    /// ([`super::surface_end`]), which needs every pixel along the end.
+    pub measured: Vec<[f32; 3]>,
 }
 
 /// Most points in [`PreparedScene::surface`].
 pub const SURFACE_SAMPLE: usize = 40_000;
+
+/// Most points in [`PreparedScene::measured`].
+pub const MEASURED_POINTS: usize = 1_000_000;
 
 /// `cloud`'s valid points thinned by a stride to at most [`SURFACE_SAMPLE`].
 fn surface_sample(cloud: &PointCloud) -> Result<Target, LocalizeError> {
@@ -197,6 +206,7 @@ pub fn prepare_scene(
         return Err(LocalizeError::EmptyScene);
     }
     let surface = surface_sample(&c)?;
+    let measured = strided_valid(&c, MEASURED_POINTS);
     if cfg.voxel > 0.0 {
         c = filter::voxel_downsample(&c, cfg.voxel);
     }
@@ -228,6 +238,7 @@ pub fn prepare_scene(
         view: cfg.view.clone(),
         depth: depth_map(cloud, &cfg.view, cfg.voxel),
         surface,
+        measured,
     })
 }
 
@@ -627,10 +638,10 @@ fn refine_one(
     if found.agreement_after < found.agreement_before + SLIDE_GAIN
         || moved <= 2.0 * part.model.spacing
     {
-        return Ok(Some(first));
+        return Ok(Some(set_by_surface_end(part, scene, first)));
     }
     let Some(mut slid) = run(&found.t_scene_model)? else {
-        return Ok(Some(first));
+        return Ok(Some(set_by_surface_end(part, scene, first)));
     };
     if let Some(last) = search(&slid.0, false) {
         if last.agreement_after >= last.agreement_before + NARROW_GAIN {
@@ -645,10 +656,52 @@ fn refine_one(
             );
         }
     }
-    if slid.1.fitness >= first.1.fitness - 0.02 && slid.1.free_space <= first.1.free_space + 0.01 {
-        Ok(Some(slid))
+    let chosen = if slid.1.fitness >= first.1.fitness - 0.02
+        && slid.1.free_space <= first.1.free_space + 0.01
+    {
+        slid
     } else {
-        Ok(Some(first))
+        first
+    };
+    Ok(Some(set_by_surface_end(part, scene, chosen)))
+}
+
+/// `c` with its slide along a motion ICP cannot see set by the end of the visible surface
+/// ([`surface_end`]), which the search leaves 1-2 mm off; `c` as it is when it has no such
+/// motion, no end of its own in view, or when the moved pose verifies worse.
+fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candidate {
+    let th = &part.config.thresholds;
+    let weak = slide::weak_motions(
+        &part.model,
+        &scene.target,
+        &c.0,
+        &scene.view,
+        th.inlier_distance,
+    );
+    let Some(aligned) = weak.iter().find_map(|m| {
+        surface_end::align_surface_end(
+            &part.model,
+            &scene.measured,
+            &c.0,
+            &scene.view,
+            m,
+            th.inlier_distance,
+        )
+    }) else {
+        return c;
+    };
+    let score = score_with_depth(
+        &part.model,
+        &scene.target,
+        &aligned.t_scene_model,
+        th,
+        Some(&scene.view),
+        Some(&scene.depth),
+    );
+    if score.fitness >= c.1.fitness - 0.01 && score.free_space <= c.1.free_space + 0.005 {
+        (aligned.t_scene_model, score, c.2)
+    } else {
+        c
     }
 }
 
@@ -814,6 +867,7 @@ pub fn localize_all(
     // One per point of `cloud`: the target holds every point of the prepared cloud.
     let mut capture_normals = scene.target.capture_normals.clone();
     let mut surface = scene.surface.points.clone();
+    let mut measured = scene.measured.clone();
     let mut out: Vec<Detection> = Vec::new();
     let mut in_play = vec![max_instances > 0; parts.len()];
     loop {
@@ -834,6 +888,7 @@ pub fn localize_all(
                 },
                 cloud.frame.clone(),
             ))?,
+            measured: measured.clone(),
         };
         let mut best: Option<(usize, Localization)> = None;
         for (pi, part) in parts.iter().enumerate() {
@@ -879,6 +934,12 @@ pub fn localize_all(
             .filter(|&i| keep_surface[i])
             .map(|i| surface[i])
             .collect();
+        measured = unexplained(
+            &measured,
+            &part.model,
+            &loc.t_scene_model,
+            2.0 * part.config.thresholds.inlier_distance,
+        );
         let idx: Vec<usize> = (0..cloud.len()).filter(|&i| keep[i]).collect();
         cloud = filter::select(&cloud, &idx);
         capture_normals = capture_normals.map(|n| idx.iter().map(|&i| n[i]).collect());
@@ -891,6 +952,28 @@ pub fn localize_all(
         }
     }
     Ok(out)
+}
+
+/// The `points` (scene frame) farther than `distance` from every point of `model` at
+/// `t_scene_model`.
+fn unexplained(
+    points: &[[f32; 3]],
+    model: &Model,
+    t_scene_model: &Isometry3<f64>,
+    distance: f64,
+) -> Vec<[f32; 3]> {
+    let tree = super::kdtree::KdTree3::new(&model.points);
+    let t_model_scene = t_scene_model.inverse();
+    let d2 = (distance * distance) as f32;
+    points
+        .par_iter()
+        .filter(|q| {
+            let m = t_model_scene * nalgebra::Point3::new(q[0] as f64, q[1] as f64, q[2] as f64);
+            tree.nearest_within(&[m.x as f32, m.y as f32, m.z as f32], d2)
+                .is_none()
+        })
+        .copied()
+        .collect()
 }
 
 #[cfg(test)]

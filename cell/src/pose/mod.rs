@@ -25,6 +25,7 @@ pub mod ppf;
 pub mod sample;
 pub mod slide;
 pub mod state;
+pub mod surface_end;
 pub mod synth;
 pub mod verify;
 pub mod visibility;

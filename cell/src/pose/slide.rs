@@ -261,6 +261,43 @@ pub enum Range {
     Narrow,
 }
 
+/// The motions ICP leaves unobserved at `t_scene_model` (at most [`MAX_WEAK`], least
+/// constrained first, each with [`WeakMotion::ratio`] at most [`WEAK_RATIO`]), judged on the
+/// visible model points the scene `target` supports: a wrong pose shows features of its own
+/// (the door slid along its axis shows its end face on the middle of the captured skin) that
+/// nothing measured backs. `off_surface` is the verifier's inlier distance.
+pub fn weak_motions(
+    model: &Model,
+    target: &Target,
+    t_scene_model: &Isometry3<f64>,
+    view: &View,
+    off_surface: f64,
+) -> Vec<WeakMotion> {
+    let spacing = model.spacing.max(target.spacing);
+    let reach = 1.5 * spacing;
+    let reach2 = (reach * reach) as f32;
+    let supported: Vec<usize> = model
+        .visible(t_scene_model, Some(view))
+        .into_par_iter()
+        .filter(|&i| {
+            let n = model.normals[i];
+            let n = t_scene_model.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
+            on_scene(
+                target,
+                &(t_scene_model * point(&model.points[i])),
+                &n,
+                reach2,
+                off_surface,
+            )
+        })
+        .collect();
+    motions(model, &supported, t_scene_model)
+        .into_iter()
+        .take_while(|m| m.ratio <= WEAK_RATIO)
+        .take(MAX_WEAK)
+        .collect()
+}
+
 /// When the model's visible surface at `t_scene_model` leaves motions weakly constrained
 /// ([`WEAK_RATIO`]), search each in turn over `range` for the pose that agrees best with the
 /// scene; `None` when no motion is weak. `target` is the scene ICP ran on; `surface` the
@@ -281,31 +318,7 @@ pub fn search_weak_motion(
         Range::Narrow => (0.0, false),
     };
     let spacing = model.spacing.max(target.spacing);
-    let reach = 1.5 * spacing;
-    let reach2 = (reach * reach) as f32;
-    // Only the visible points the scene supports say what the capture constrains: a wrong
-    // pose shows features of its own (the door slid along its axis shows its end face on the
-    // middle of the captured skin) that nothing measured backs.
-    let supported: Vec<usize> = model
-        .visible(t_scene_model, Some(view))
-        .into_par_iter()
-        .filter(|&i| {
-            let n = model.normals[i];
-            let n = t_scene_model.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
-            on_scene(
-                target,
-                &(t_scene_model * point(&model.points[i])),
-                &n,
-                reach2,
-                off_surface,
-            )
-        })
-        .collect();
-    let weak: Vec<WeakMotion> = motions(model, &supported, t_scene_model)
-        .into_iter()
-        .take_while(|m| m.ratio <= WEAK_RATIO)
-        .take(MAX_WEAK)
-        .collect();
+    let weak = weak_motions(model, target, t_scene_model, view, off_surface);
     if weak.is_empty() {
         return None;
     }
