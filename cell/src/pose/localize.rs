@@ -671,23 +671,23 @@ fn refine_one(
 /// motion, no end of its own in view, or when the moved pose verifies worse.
 fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candidate {
     let th = &part.config.thresholds;
-    let weak = slide::weak_motions(
+    let Some(slide) = slide::slide_motion(
         &part.model,
         &scene.target,
         &c.0,
         &scene.view,
         th.inlier_distance,
-    );
-    let Some(aligned) = weak.iter().find_map(|m| {
-        surface_end::align_surface_end(
-            &part.model,
-            &scene.measured,
-            &c.0,
-            &scene.view,
-            m,
-            th.inlier_distance,
-        )
-    }) else {
+    ) else {
+        return c;
+    };
+    let Some(aligned) = surface_end::align_surface_end(
+        &part.model,
+        &scene.measured,
+        &c.0,
+        &scene.view,
+        &slide,
+        th.inlier_distance,
+    ) else {
         return c;
     };
     let score = score_with_depth(

@@ -273,6 +273,21 @@ pub fn weak_motions(
     view: &View,
     off_surface: f64,
 ) -> Vec<WeakMotion> {
+    supported_motions(model, target, t_scene_model, view, off_surface)
+        .into_iter()
+        .take_while(|m| m.ratio <= WEAK_RATIO)
+        .take(MAX_WEAK)
+        .collect()
+}
+
+/// Every motion of the visible model points the scene supports, least constrained first.
+fn supported_motions(
+    model: &Model,
+    target: &Target,
+    t_scene_model: &Isometry3<f64>,
+    view: &View,
+    off_surface: f64,
+) -> Vec<WeakMotion> {
     let spacing = model.spacing.max(target.spacing);
     let reach = 1.5 * spacing;
     let reach2 = (reach * reach) as f32;
@@ -292,10 +307,26 @@ pub fn weak_motions(
         })
         .collect();
     motions(model, &supported, t_scene_model)
-        .into_iter()
-        .take_while(|m| m.ratio <= WEAK_RATIO)
-        .take(MAX_WEAK)
-        .collect()
+}
+
+/// The slide ICP leaves unobserved at `t_scene_model`, when the visible surface the scene
+/// supports is invariant along a line: its weakest motion is a translation (a share of at
+/// least 0.95 of the unit twist) with [`WeakMotion::ratio`] at most [`WEAK_RATIO`], and at
+/// most one other motion (the turn about a cylinder's axis) is as weak. `None` otherwise; in
+/// particular for a flat face seen without its walls, which leaves three motions unobserved
+/// and is set in the plane by its outline (the demo plate: ratios 0, 0, 0; the door: 9·10⁻⁹
+/// for the slide, 6·10⁻⁶ for the turn, then 2-4·10⁻³).
+pub fn slide_motion(
+    model: &Model,
+    target: &Target,
+    t_scene_model: &Isometry3<f64>,
+    view: &View,
+    off_surface: f64,
+) -> Option<WeakMotion> {
+    let all = supported_motions(model, target, t_scene_model, view, off_surface);
+    let weak = all.iter().take_while(|m| m.ratio <= WEAK_RATIO).count();
+    let first = all.first()?;
+    ((1..=2).contains(&weak) && first.translation.norm() >= 0.95).then_some(*first)
 }
 
 /// When the model's visible surface at `t_scene_model` leaves motions weakly constrained
@@ -492,6 +523,47 @@ mod tests {
         assert!(
             here.t_scene_model.translation.vector.norm() <= 0.001,
             "{here:?}"
+        );
+    }
+
+    #[test]
+    fn a_cylinder_patch_has_a_slide_and_a_flat_face_has_none() {
+        // Seen whole from above (no image bound): the patch leaves its slide along the axis
+        // and its turn about it; the flat face leaves two slides and a turn.
+        let view = View {
+            t_scene_camera: Isometry3::translation(0.0, 0.0, 0.7)
+                * Isometry3::rotation(Vector3::x() * std::f64::consts::PI),
+            ..View::default()
+        };
+        let (pts, nrm) = patch(0.3, 0.35, 0.005);
+        let curved = Model {
+            spacing: 0.005,
+            points: pts.clone(),
+            normals: nrm,
+        };
+        let target = Target::from_cloud(&cell_types::PointCloud::unordered(pts, "scene")).unwrap();
+        let slide = slide_motion(&curved, &target, &Isometry3::identity(), &view, 0.002)
+            .expect("the patch slides along its axis");
+        assert!(slide.translation.y.abs() > 0.99, "{slide:?}");
+        let flat_pts: Vec<[f32; 3]> = (0..60 * 70)
+            .map(|k| {
+                [
+                    (k % 60) as f32 * 0.005 - 0.15,
+                    (k / 60) as f32 * 0.005 - 0.175,
+                    0.0,
+                ]
+            })
+            .collect();
+        let flat = Model {
+            spacing: 0.005,
+            normals: vec![[0.0, 0.0, 1.0]; flat_pts.len()],
+            points: flat_pts.clone(),
+        };
+        let target =
+            Target::from_cloud(&cell_types::PointCloud::unordered(flat_pts, "scene")).unwrap();
+        assert_eq!(
+            slide_motion(&flat, &target, &Isometry3::identity(), &view, 0.002),
+            None
         );
     }
 
