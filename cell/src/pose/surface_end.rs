@@ -1,7 +1,7 @@
 //! Where the visible surface ends, along a motion ICP cannot see.
 //!
-//! The search of [`super::slide`] sets the door's slide along its axis to within 1-2.5 mm, and
-//! no better: its agreement (a truncated chamfer distance over model samples 2.4 mm apart) is
+//! The search of [`super::slide`] sets the door's slide along its axis to within 1-2.5 mm (8 mm
+//! where its far edge is a sliver at the image's border), and no better: its agreement (a truncated chamfer distance over model samples 2.4 mm apart) is
 //! flat over that range, because only the strip at the skin's far edge changes with the slide,
 //! and each point's distance to the nearest sample across is set as much by the spacing as by
 //! the slide. The end of the surface is far sharper evidence, measured over the whole edge at
@@ -48,7 +48,7 @@ const BAND: f64 = 0.010;
 const BAND_SPACINGS: f64 = 4.0;
 /// How far before the model's end the scene's points are taken (m), at least two spacings:
 /// it bounds the slide this step can mend, which the search leaves within 1-2 mm.
-const BEFORE: f64 = 0.004;
+const BEFORE: f64 = 0.012;
 /// Fewest model samples and scene points in a band for its end to be measured.
 const MIN_BAND_POINTS: usize = 40;
 /// The model's end is its `k`-th smallest coordinate less `k / ρ`: a larger `k` averages
@@ -240,10 +240,14 @@ fn measure_end(
         .count();
     let k = END_ORDER.min(in_band);
     let model_end = model_c[k - 1] - k as f64 * w.band / in_band as f64;
-    // The scene: the mean over the band.
     let levelled: Vec<(f64, f64)> = near.iter().map(|p| (level(p.0, p.1), p.1)).collect();
-    let top = model_start + SCENE_BAND;
-    let Some((scene_end, _, _)) = end_below(&mut levelled.iter().copied(), top) else {
+    // The scene: the mean over the whole window, then over [`SCENE_BAND`] past what that
+    // gave (its end may lie anywhere in the window).
+    let Some((coarse, _, _)) = end_below(&mut levelled.iter().copied(), top) else {
+        return Ok(None);
+    };
+    let Some((scene_end, _, _)) = end_below(&mut levelled.iter().copied(), coarse + SCENE_BAND)
+    else {
         return Ok(None);
     };
     // A scene running on to the window's start ends farther than this step reaches.
@@ -465,7 +469,7 @@ mod tests {
 
     #[test]
     fn the_slide_is_set_by_the_surface_end_and_not_by_the_image_edge() {
-        // The true pose is the identity; the model starts slid 1.5 mm either way along y.
+        // The true pose is the identity; the model starts slid 1.5 or 8 mm either way along y.
         let model = random_strip(60_000, 0.25, 3);
         let view = view();
         let truth = Isometry3::identity();
@@ -474,7 +478,7 @@ mod tests {
             let ys = scene.iter().map(|p| p[1] as f64);
             let (lo, hi) = ys.fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
             assert!(lo < -0.299 && (0.05..0.1).contains(&hi), "{lo}..{hi}");
-            for slid in [-0.0015, 0.0015] {
+            for slid in [-0.0015, 0.0015, -0.008, 0.008] {
                 let start = Isometry3::translation(0.0, slid, 0.0);
                 let a = align_surface_end(&model, &scene, &start, &view, &along_y(), 0.002)
                     .expect("the end at y = -0.3 is measured");
