@@ -7,7 +7,7 @@ use serde_json::Value;
 use support::{run, scratch};
 
 #[test]
-#[ignore = "bars not met yet (2026-12-18 01:15 UTC, seed 3, release): calibration 0.014 mm / 0.004 deg, the box (0.037 mm / 0.009 deg, path 0.07 mm) and the plate (0.17 mm / 0.016 deg, path 0.22 mm) meet them; the door is found and executed but located 0.97 mm / 0.004 deg off (path 0.99 mm): its position along the cylinder axis of its skin is set only by the far edge, found to about a millimetre; run with --ignored"]
+#[ignore = "long (2-3 min) and timing-sensitive on a 2-core VM: at seed 3 (release, 2026-12-24) every bar was met (door 0.021 mm / 0.004 deg since its slide is set by the end of its skin), but the streamed paths vary with the machine's servo timing (plate 0.22-0.82 mm of the 1 mm bar; issue 5); run with --ignored"]
 fn demo_meets_every_bar_and_writes_its_artifacts() {
     let out = scratch("cli_demo", "out");
     let _ = std::fs::remove_dir_all(&out);

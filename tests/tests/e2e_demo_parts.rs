@@ -7,7 +7,7 @@
 use cell::demo::{run, DemoOptions, BAR_PATH_MM};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "not met yet (2026-12-18 01:15 UTC): the door is found at seeds 12 and 13 but 2.6 / 3.8 mm off along its axis, and at seed 11 the result is ambiguous (the 180-degree turned door scores fitness 0.976 against 0.995); see cell/tests/cli_demo.rs; run with --ignored"]
+#[ignore = "not met yet (2026-12-24, release, `cell demo` with its 15 views, not this test): seeds 12 and 13 met every bar (door 0.059 / 0.014 mm), but at seed 11 the door is ambiguous (the door turned 180 degrees scores fitness 0.856 against 0.902); see cell/tests/cli_demo.rs; run with --ignored"]
 async fn every_demo_part_follows_its_true_path_within_a_millimetre() {
     let mut worst: Vec<String> = Vec::new();
     for seed in [11u64, 12, 13] {

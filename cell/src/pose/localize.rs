@@ -667,7 +667,7 @@ fn refine_one(
 }
 
 /// `c` with its slide along a motion ICP cannot see set by the end of the visible surface
-/// ([`surface_end`]), which the search leaves 1-2 mm off; `c` as it is when it has no such
+/// ([`surface_end`]), which the search leaves 0.2-8 mm off; `c` as it is when it has no such
 /// motion, no end of its own in view, or when the moved pose verifies worse.
 fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candidate {
     let th = &part.config.thresholds;
