@@ -586,14 +586,7 @@ fn refine_one(
             Some(&scene.view),
         ) {
             Ok(r) => {
-                let sc = score_with_depth(
-                    &part.model,
-                    &scene.target,
-                    &r.t_scene_model,
-                    th,
-                    Some(&scene.view),
-                    Some(&scene.depth),
-                );
+                let sc = score_on(part, scene, &r.t_scene_model);
                 Ok(Some((r.t_scene_model, sc, r.layers)))
             }
             Err(IcpError::TooFewCorrespondences { .. }) => Ok(None),
@@ -646,14 +639,7 @@ fn refine_one(
     if let Some(last) = search(&slid.0, false) {
         if last.agreement_after >= last.agreement_before + NARROW_GAIN {
             slid.0 = last.t_scene_model;
-            slid.1 = score_with_depth(
-                &part.model,
-                &scene.target,
-                &slid.0,
-                th,
-                Some(&scene.view),
-                Some(&scene.depth),
-            );
+            slid.1 = score_on(part, scene, &slid.0);
         }
     }
     let chosen = if slid.1.fitness >= first.1.fitness - 0.02
@@ -664,6 +650,19 @@ fn refine_one(
         first
     };
     Ok(Some(set_by_surface_end(part, scene, chosen)))
+}
+
+/// `part`'s model at `t_scene_model` scored against `scene` with its free-space evidence, with
+/// the part's thresholds.
+fn score_on(part: &Part, scene: &PreparedScene, t_scene_model: &Isometry3<f64>) -> Score {
+    score_with_depth(
+        &part.model,
+        &scene.target,
+        t_scene_model,
+        &part.config.thresholds,
+        Some(&scene.view),
+        Some(&scene.depth),
+    )
 }
 
 /// `c` with its slide along a motion ICP cannot see set by the end of the visible surface
@@ -690,14 +689,7 @@ fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candi
     ) else {
         return c;
     };
-    let score = score_with_depth(
-        &part.model,
-        &scene.target,
-        &aligned.t_scene_model,
-        th,
-        Some(&scene.view),
-        Some(&scene.depth),
-    );
+    let score = score_on(part, scene, &aligned.t_scene_model);
     if score.fitness >= c.1.fitness - 0.01 && score.free_space <= c.1.free_space + 0.005 {
         (aligned.t_scene_model, score, c.2)
     } else {

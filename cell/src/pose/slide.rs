@@ -100,7 +100,7 @@ fn motions(model: &Model, visible: &[usize], t_scene_model: &Isometry3<f64>) -> 
         .collect()
 }
 
-fn point(p: &[f32; 3]) -> Point3<f64> {
+pub(super) fn point(p: &[f32; 3]) -> Point3<f64> {
     Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 

@@ -26,7 +26,7 @@
 
 use super::icp::Model;
 use super::kdtree::KdTree3;
-use super::slide::WeakMotion;
+use super::slide::{point, WeakMotion};
 use super::visibility::View;
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use rayon::prelude::*;
@@ -72,10 +72,6 @@ const ROUNDS: usize = 4;
 fn median(v: &mut [f64]) -> f64 {
     let mid = v.len() / 2;
     *v.select_nth_unstable_by(mid, |a, b| a.total_cmp(b)).1
-}
-
-fn point(p: &[f32; 3]) -> Point3<f64> {
-    Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)
 }
 
 /// The extent of the windows an end is measured in (m).
