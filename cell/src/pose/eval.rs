@@ -1,5 +1,7 @@
 //! Evaluation over simulated structured-light scenes: each scene places one demo part on the
-//! table in front of an oblique camera, renders it ([`super::synth`]), and localizes the part
+//! table in front of an oblique camera with the demo sensor's image (1280×1024, f = 1250 px),
+//! renders it ([`super::synth`]: exact depth per pixel, Gaussian noise along the rays), and
+//! localizes the part
 //! from a perturbed initial pose (refinement) and/or from the CAD model alone (global), then
 //! scores the result against the truth (translation/rotation error, ADD, ADD-S, BOP MSSD/MSPD)
 //! and against the quality bars (≤ 0.5 mm and ≤ 0.1°).
@@ -13,6 +15,8 @@ use super::mesh::Mesh;
 use super::metrics::{add, add_s, mspd, mssd, pose_error};
 use super::synth;
 use super::verify::Verdict;
+use super::visibility::View;
+use cell_types::Intrinsics;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -260,11 +264,23 @@ pub fn evaluate(parts: &[(Part, Mesh)], cfg: &EvalConfig) -> Result<Report, Loca
                 Vector3::z() * rng.random_range(-std::f64::consts::PI..std::f64::consts::PI),
             );
             let t_camera_part = t_camera_table * t_table_part;
+            tracing::debug!(
+                index,
+                part = %part.name,
+                translation_mm = ?(t_camera_part.translation.vector * 1e3).as_slice(),
+                rotation = ?t_camera_part.rotation.scaled_axis().as_slice(),
+                "scene truth"
+            );
             let opts = synth::SceneOptions {
                 noise: cfg.noise,
                 outliers: cfg.outliers,
                 clutter: cfg.clutter,
                 seed: rng.random(),
+                // The demo cell's structured-light sensor (`assets/cell/cell.toml`, zivid),
+                // without its lens distortion.
+                intrinsics: Intrinsics::pinhole(1250.0, 1250.0, 639.5, 511.5),
+                width: 1280,
+                height: 1024,
                 ..Default::default()
             };
             let cloud = synth::scene(&[(mesh, t_camera_part)], &t_camera_table, &opts);
@@ -276,6 +292,17 @@ pub fn evaluate(parts: &[(Part, Mesh)], cfg: &EvalConfig) -> Result<Report, Loca
                     max: [reach, reach, reach],
                 }),
                 voxel: cfg.voxel.max(part.config.spacing),
+                // The cloud is in the camera's frame. With the image's size the model's
+                // points outside the image are not visible, and an end of the part's surface
+                // can be told from the image's edge (the door's slide, `surface_end`).
+                view: View {
+                    image: Some(Intrinsics {
+                        width: Some(opts.width as u32),
+                        height: Some(opts.height as u32),
+                        ..opts.intrinsics.clone()
+                    }),
+                    ..View::default()
+                },
                 ..Default::default()
             };
             let fail = |e: LocalizeError| Trial {

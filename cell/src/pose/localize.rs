@@ -677,6 +677,7 @@ fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candi
         &scene.view,
         th.inlier_distance,
     ) else {
+        tracing::debug!(part = %part.name, "surface end: no slide");
         return c;
     };
     let Some(aligned) = surface_end::align_surface_end(
@@ -687,10 +688,23 @@ fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candi
         &slide,
         th.inlier_distance,
     ) else {
+        tracing::debug!(part = %part.name, "surface end: no end measured");
         return c;
     };
     let score = score_on(part, scene, &aligned.t_scene_model);
-    if score.fitness >= c.1.fitness - 0.01 && score.free_space <= c.1.free_space + 0.005 {
+    let kept = score.fitness >= c.1.fitness - 0.01 && score.free_space <= c.1.free_space + 0.005;
+    tracing::debug!(
+        part = %part.name,
+        shift_mm = aligned.shift * 1e3,
+        ends = aligned.ends,
+        fitness = score.fitness,
+        fitness_before = c.1.fitness,
+        free_space = score.free_space,
+        free_space_before = c.1.free_space,
+        kept,
+        "surface end"
+    );
+    if kept {
         (aligned.t_scene_model, score, c.2)
     } else {
         c
@@ -714,6 +728,17 @@ fn conclude(
     init: Option<&Isometry3<f64>>,
 ) -> Localization {
     let scored: Vec<(Isometry3<f64>, Score)> = candidates.iter().map(|c| (c.0, c.1)).collect();
+    for (i, (t, s)) in scored.iter().enumerate() {
+        tracing::debug!(
+            part = %part.name,
+            candidate = i,
+            translation_mm = ?(t.translation.vector * 1e3).as_slice(),
+            rotation = ?t.rotation.scaled_axis().as_slice(),
+            fitness = s.fitness,
+            free_space = s.free_space,
+            "candidate"
+        );
+    }
     let mut th = part.config.thresholds.clone();
     if th.ambiguity_radius <= 0.0 {
         th.ambiguity_radius = part.diameter();

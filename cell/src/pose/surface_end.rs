@@ -120,6 +120,7 @@ fn measure_end(
     let facing = visible.iter().map(|&i| normal(i)).sum::<Vector3<f64>>();
     // The lateral coordinate: along the surface, square to the motion.
     let Some(lateral_dir) = dir.cross(&facing).try_normalize(1e-9) else {
+        tracing::debug!("surface end: the motion is along the surface's facing");
         return Ok(None);
     };
     let facing = facing.normalize();
@@ -152,6 +153,10 @@ fn measure_end(
         .map(|(&i, _)| i)
         .collect();
     if band.len() < MIN_BAND_POINTS {
+        tracing::debug!(
+            band = band.len(),
+            "surface end: too few model samples at the end"
+        );
         return Ok(None);
     }
     // Where the image (or the part itself) hides the surface, the model's samples facing the
@@ -164,6 +169,11 @@ fn measure_end(
         })
         .count();
     if beyond as f64 > RUNS_ON * band.len() as f64 {
+        tracing::debug!(
+            beyond,
+            band = band.len(),
+            "surface end: the surface runs on past it"
+        );
         return Ok(None);
     }
     // The measured points on the visible skin (its surface carried on past the model's end:
@@ -186,6 +196,10 @@ fn measure_end(
         })
         .collect();
     if near.len() < MIN_BAND_POINTS {
+        tracing::debug!(
+            near = near.len(),
+            "surface end: too few scene points at the end"
+        );
         return Ok(None);
     }
     let mut offs: Vec<f64> = near.iter().map(|p| p.2).collect();
@@ -240,14 +254,20 @@ fn measure_end(
     // The scene: the mean over the whole window, then over [`SCENE_BAND`] past what that
     // gave (its end may lie anywhere in the window).
     let Some((coarse, _, _)) = end_below(&mut levelled.iter().copied(), top) else {
+        tracing::debug!("surface end: too few scene points before the window's top");
         return Ok(None);
     };
     let Some((scene_end, _, _)) = end_below(&mut levelled.iter().copied(), coarse + SCENE_BAND)
     else {
+        tracing::debug!("surface end: too few scene points before the coarse end");
         return Ok(None);
     };
     // A scene running on to the window's start ends farther than this step reaches.
     if scene_end < lo + 0.25 * w.before {
+        tracing::debug!(
+            scene_end_mm = (scene_end - start) * 1e3,
+            "surface end: the scene runs on to the window's start"
+        );
         return Err(());
     }
     Ok(Some(End {
@@ -344,6 +364,11 @@ pub fn align_surface_end(
             else {
                 continue;
             };
+            tracing::debug!(
+                side,
+                move_mm = side * (end.scene - end.model) * 1e3,
+                "surface end: one end"
+            );
             moves.push(side * (end.scene - end.model));
         }
         if moves.is_empty() {
