@@ -4,9 +4,13 @@
 //! the cylinder's axis under point-to-plane ICP; only the far edge, with nothing measured past
 //! it, says where it stops (`cell::pose::slide`, then `cell::pose::surface_end`).
 
-use cell::jobs::localize::{build_part, locate};
+use cell::jobs::localize::{build_part, cloud_in_base, locate};
+use cell::pose::filter::CropBox;
+use cell::pose::localize::{localize, prepare_scene, SceneConfig};
 use cell::pose::metrics::pose_error;
+use cell::pose::visibility::with_image_size;
 use cell_types::cell::CellDescription;
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sim::cell::GroundTruth;
 use sim::sensors::SimSensorDevice;
 use sim::world::World;
@@ -74,4 +78,68 @@ fn the_door_larger_than_the_view_is_found_within_the_bar() {
             dr.to_degrees()
         );
     }
+}
+
+/// The joints `cell demo --seed 11` captured the door from.
+const CAPTURE_Q_11: [f64; 6] = [
+    -1.7686556365712116,
+    -1.0019867469657413,
+    0.5056422657088246,
+    -1.4937253934763381,
+    -1.4893835895745502,
+    -0.18059429538620408,
+];
+
+/// A global hypothesis of the seed-11 capture (one frame of its noise), as ICP left it: 152 mm
+/// from the truth along the skin's arc (turned 4.9° about the skin's axis, 2 m below it),
+/// where it scores fitness 0.90 against the truth's 0.995 with little in free space. The turn
+/// is the door's second unobserved motion; searched as a first-order twist (a turn about the
+/// visible centroid plus a translation), 170 mm along the arc left the skin 7 mm off its own
+/// cylinder and the search could not bring it back. As the screw motion the twist generates,
+/// it does: from there the refinement ends within the bar.
+#[test]
+fn a_pose_turned_along_the_skin_comes_back_to_the_truth() {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
+    let cell = CellDescription::load(&path).unwrap();
+    let mut world = World::new(&cell, Some(11)).unwrap();
+    world.set_joint_targets(&CAPTURE_Q_11).unwrap();
+    world.step(0.0);
+    let truth = GroundTruth::of(&world);
+    let t_base_part = *truth.parts["door"].iso();
+    let t_base_camera = *truth.sensors["zivid"].t_base_camera.iso();
+    let world = Arc::new(Mutex::new(world));
+    let mut zivid = SimSensorDevice::new(world, "zivid", None).unwrap();
+    let part = build_part(&cell, "door").unwrap();
+    let (capture, _) = zivid.render_capture().unwrap();
+    let mut cfg = SceneConfig {
+        voxel: part.config.spacing,
+        crop: Some(CropBox::aligned(CROP.0, CROP.1)),
+        ..Default::default()
+    };
+    cfg.view.t_scene_camera = t_base_camera;
+    cfg.view.image = Some(with_image_size(&capture.intrinsics, &capture.cloud));
+    let scene = prepare_scene(&cloud_in_base(&capture.cloud, &t_base_camera), &cfg).unwrap();
+    let turned = Isometry3::from_parts(
+        Translation3::new(0.152686, -1.041759, 0.053727),
+        UnitQuaternion::from_scaled_axis(Vector3::new(-0.0040934, 0.0852583, 0.0961217)),
+    );
+    let (dt0, _) = pose_error(&turned, &t_base_part);
+    assert!(dt0 > 0.15, "the start is {:.1} mm off", dt0 * 1e3);
+    let loc = localize(&part, &scene, Some(&turned)).unwrap();
+    let (dt, dr) = pose_error(&loc.t_scene_model, &t_base_part);
+    eprintln!(
+        "from {:.1} mm off: {:.3} mm / {:.4} deg, {:?}, fitness {:.3}",
+        dt0 * 1e3,
+        dt * 1e3,
+        dr.to_degrees(),
+        loc.verdict,
+        loc.score.fitness
+    );
+    assert!(loc.verdict.is_found(), "{:?}", loc.verdict);
+    assert!(
+        dt <= 0.0001 && dr.to_degrees() <= 0.01,
+        "{:.3} mm / {:.4} deg from the truth",
+        dt * 1e3,
+        dr.to_degrees()
+    );
 }

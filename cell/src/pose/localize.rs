@@ -628,6 +628,15 @@ fn refine_one(
     // true pose), so a last narrow search sets it.
     let centre = part.centre();
     let moved = (found.t_scene_model * centre - first.0 * centre).norm();
+    tracing::debug!(
+        part = %part.name,
+        motions = found.motions.len(),
+        ratios = ?found.motions.iter().map(|m| m.ratio).collect::<Vec<_>>(),
+        moved_mm = moved * 1e3,
+        agreement_before = found.agreement_before,
+        agreement_after = found.agreement_after,
+        "slide search"
+    );
     if found.agreement_after < found.agreement_before + SLIDE_GAIN
         || moved <= 2.0 * part.model.spacing
     {

@@ -39,12 +39,28 @@ pub struct WeakMotion {
 }
 
 impl WeakMotion {
-    /// `t_scene_model` moved by `s` metres along the motion.
+    /// `t_scene_model` moved by `s` metres along the motion: the screw motion the twist
+    /// generates (its exponential), not the twist's first-order step. A surface invariant
+    /// under the twist stays on itself at any `s`: the door's turn about its skin's axis, 2 m
+    /// away, taken as a turn about the visible centroid plus a translation, leaves the skin
+    /// 7 mm off its own cylinder 170 mm along the arc, where the search's agreement (within
+    /// two spacings) sees nothing of it.
     pub fn apply(&self, t_scene_model: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
-        let rot = UnitQuaternion::from_scaled_axis(self.rotation * (s / self.radius));
+        // Angular velocity (rad per metre of motion) and the velocity of `center`.
+        let w = self.rotation / self.radius;
+        let u = self.translation;
         let c = self.center;
-        // p' = R (p - c) + c + v
-        let t = c - rot * c + self.translation * s;
+        let w2 = w.norm_squared();
+        let rot = UnitQuaternion::from_scaled_axis(w * s);
+        if w2 * s * s < 1e-24 {
+            // A pure translation (to within 1e-12 rad).
+            let t = c - rot * c + u * s;
+            return Isometry3::from_parts(Translation3::from(t), rot) * t_scene_model;
+        }
+        // The screw's axis passes through `a`; along it the motion advances by its pitch.
+        // p' = R (p - a) + a + w (w·u) / |w|² s
+        let a = c + w.cross(&u) / w2;
+        let t = a - rot * a + w * (w.dot(&u) / w2) * s;
         Isometry3::from_parts(Translation3::from(t), rot) * t_scene_model
     }
 }
@@ -565,6 +581,52 @@ mod tests {
             slide_motion(&flat, &target, &Isometry3::identity(), &view, 0.002),
             None
         );
+    }
+
+    #[test]
+    fn the_turn_about_a_cylinder_axis_keeps_the_surface_on_itself_far_along_the_arc() {
+        // The patch's turn about its axis (2 m below it), found as a twist about the visible
+        // centroid: moved 0.3 m along the arc, every point stays on the cylinder.
+        let (pts, nrm) = patch(0.3, 0.35, 0.005);
+        let model = Model {
+            spacing: 0.005,
+            points: pts,
+            normals: nrm,
+        };
+        let all: Vec<usize> = (0..model.points.len()).collect();
+        let turn = motions(&model, &all, &Isometry3::identity())
+            .into_iter()
+            .take(2)
+            .find(|m| m.translation.x.abs() > 0.5)
+            .expect("the turn about the axis is among the two weakest motions");
+        let on_cylinder = |t: &Isometry3<f64>| {
+            model
+                .points
+                .iter()
+                .map(|p| {
+                    let q = t * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
+                    // The axis: y, through (0, ·, -2).
+                    (q.x.hypot(q.z + 2.0) - 2.0).abs()
+                })
+                .fold(0.0, f64::max)
+        };
+        for s in [0.01, 0.17, -0.3] {
+            let t = turn.apply(&Isometry3::identity(), s);
+            let moved = (t * Point3::origin()).coords.norm();
+            assert!(moved > 0.5 * s.abs(), "s = {s}: moved {moved} m");
+            assert!(on_cylinder(&t) < 1e-6, "s = {s}: {} m off", on_cylinder(&t));
+        }
+        // A pure slide is a translation.
+        let slide = WeakMotion {
+            center: Vector3::new(0.1, 0.2, 0.3),
+            rotation: Vector3::zeros(),
+            translation: Vector3::y(),
+            radius: 0.2,
+            ratio: 0.0,
+        };
+        let t = slide.apply(&Isometry3::identity(), 0.25);
+        assert!((t.translation.vector - Vector3::new(0.0, 0.25, 0.0)).norm() < 1e-12);
+        assert!(t.rotation.angle() < 1e-12);
     }
 
     #[test]
