@@ -2,12 +2,13 @@
 //! its TCP interfaces, calibration routine, capture, localization, validation, streamed
 //! execution): the TCP the emulated robot actually reached stays within 1 mm of the program's
 //! path on the true part pose. Three seeds keep the runtime sane (each seed calibrates anew,
-//! 12 views, and runs every part).
+//! 12 views, and runs every part). About 7 minutes on the 2-core machine (test profile,
+//! 2026-12-24: paths 0.06-0.42 mm at seeds 11-13). The paths depend on the servo stream's
+//! timing on the machine (issue 5); on a machine that stalls for milliseconds they grow.
 
 use cell::demo::{run, DemoOptions, BAR_PATH_MM};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "not met yet (2026-12-24, release, `cell demo` with its 15 views, not this test): seeds 12 and 13 met every bar (door 0.059 / 0.014 mm), but at seed 11 the door is ambiguous (the door turned 180 degrees scores fitness 0.856 against 0.902); see cell/tests/cli_demo.rs; run with --ignored"]
 async fn every_demo_part_follows_its_true_path_within_a_millimetre() {
     let mut worst: Vec<String> = Vec::new();
     for seed in [11u64, 12, 13] {
