@@ -4,6 +4,9 @@
 //!    normals, ICP layers, verification, from a 20 mm / 5° initial error.
 //! 2. Point-to-plane refinement alone on fixed clouds, written to `bench/data/` with the initial
 //!    poses, so that `bench/pose_vs_open3d.py` runs Open3D on exactly the same input.
+//!
+//! `--quick` runs 3 repetitions instead of 15; `--refine-only` runs one localization, so that a
+//! profile (`perf record`) of the run is mostly the refinement.
 
 use cell::pose::filter::CropBox;
 use cell::pose::icp::{register, Convergence, Layer, Method};
@@ -81,7 +84,13 @@ fn main() {
     };
     let mut times = Vec::new();
     let mut last = None;
-    for _ in 0..reps {
+    // `--refine-only` runs one localization (to profile the refinement alone).
+    let localize_reps = if std::env::args().any(|a| a == "--refine-only") {
+        1
+    } else {
+        reps
+    };
+    for _ in 0..localize_reps {
         let t0 = Instant::now();
         let scene = prepare_scene(&cloud, &scfg).unwrap();
         let loc = localize(&part, &scene, Some(&init)).unwrap();
@@ -91,7 +100,7 @@ fn main() {
     let (loc, n) = last.unwrap();
     let (dt, dr) = pose_error(&loc.t_scene_model, &t_camera_part);
     println!(
-        "localize_1.3MP: median {:.1} ms (min {:.1}) over {reps}; target {n} pts; {:?}; error {:.3} mm {:.4} deg",
+        "localize_1.3MP: median {:.1} ms (min {:.1}) over {localize_reps}; target {n} pts; {:?}; error {:.3} mm {:.4} deg",
         median(times.clone()) * 1e3,
         times.iter().cloned().fold(f64::INFINITY, f64::min) * 1e3,
         loc.verdict,
