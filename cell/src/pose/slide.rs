@@ -46,21 +46,26 @@ impl WeakMotion {
     /// 7 mm off its own cylinder 170 mm along the arc, where the search's agreement (within
     /// two spacings) sees nothing of it.
     pub fn apply(&self, t_scene_model: &Isometry3<f64>, s: f64) -> Isometry3<f64> {
-        // Angular velocity (rad per metre of motion) and the velocity of `center`.
-        let w = self.rotation / self.radius;
-        let u = self.translation;
+        // The exponential of the twist (rotation ω, velocity v of `center`), in coordinates
+        // centred on `center`: p' = R (p - c) + c + V v, V = I + A [ω]× + B [ω]×², in the
+        // closed form that stays exact as ω → 0 (where the screw's axis runs off to infinity).
+        let omega = self.rotation * (s / self.radius);
+        let v = self.translation * s;
+        let theta2 = omega.norm_squared();
+        let theta = theta2.sqrt();
+        let (a, b) = if theta < 1e-4 {
+            (0.5 - theta2 / 24.0, 1.0 / 6.0 - theta2 / 120.0)
+        } else {
+            (
+                (1.0 - theta.cos()) / theta2,
+                (theta - theta.sin()) / (theta2 * theta),
+            )
+        };
+        let wxv = omega.cross(&v);
+        let moved_centre = v + wxv * a + omega.cross(&wxv) * b;
+        let rot = UnitQuaternion::from_scaled_axis(omega);
         let c = self.center;
-        let w2 = w.norm_squared();
-        let rot = UnitQuaternion::from_scaled_axis(w * s);
-        if w2 * s * s < 1e-24 {
-            // A pure translation (to within 1e-12 rad).
-            let t = c - rot * c + u * s;
-            return Isometry3::from_parts(Translation3::from(t), rot) * t_scene_model;
-        }
-        // The screw's axis passes through `a`; along it the motion advances by its pitch.
-        // p' = R (p - a) + a + w (w·u) / |w|² s
-        let a = c + w.cross(&u) / w2;
-        let t = a - rot * a + w * (w.dot(&u) / w2) * s;
+        let t = c - rot * c + moved_centre;
         Isometry3::from_parts(Translation3::from(t), rot) * t_scene_model
     }
 }
@@ -615,7 +620,21 @@ mod tests {
             let moved = (t * Point3::origin()).coords.norm();
             assert!(moved > 0.5 * s.abs(), "s = {s}: moved {moved} m");
             assert!(on_cylinder(&t) < 1e-6, "s = {s}: {} m off", on_cylinder(&t));
+            // One motion: two moves add up.
+            let twice = turn.apply(&turn.apply(&Isometry3::identity(), 0.5 * s), 0.5 * s);
+            assert!((twice.to_homogeneous() - t.to_homogeneous()).abs().max() < 1e-12);
         }
+        // Nearly a translation (a turn of 1e-9 rad over the move), exact all the same.
+        let nearly = WeakMotion {
+            rotation: Vector3::new(0.0, 0.0, 1e-9),
+            ..turn
+        };
+        let t = nearly.apply(&Isometry3::identity(), 0.2);
+        let expected = UnitQuaternion::from_scaled_axis(Vector3::z() * (1e-9 * 0.2 / turn.radius));
+        assert!((t.rotation.angle() - expected.angle()).abs() < 1e-15);
+        let c = turn.center;
+        let straight = c - expected * c + turn.translation * 0.2;
+        assert!((t.translation.vector - straight).norm() < 1e-9);
         // A pure slide is a translation.
         let slide = WeakMotion {
             center: Vector3::new(0.1, 0.2, 0.3),
