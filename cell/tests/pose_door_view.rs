@@ -4,11 +4,9 @@
 //! the cylinder's axis under point-to-plane ICP; only the far edge, with nothing measured past
 //! it, says where it stops (`cell::pose::slide`, then `cell::pose::surface_end`).
 
-use cell::jobs::localize::{build_part, cloud_in_base, locate};
-use cell::pose::filter::CropBox;
-use cell::pose::localize::{localize, prepare_scene, SceneConfig};
+use cell::jobs::localize::{build_part, locate, prepare_capture};
+use cell::pose::localize::{localize, Part};
 use cell::pose::metrics::pose_error;
-use cell::pose::visibility::with_image_size;
 use cell_types::cell::CellDescription;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use sim::cell::GroundTruth;
@@ -37,19 +35,41 @@ const CROP: ([f64; 3], [f64; 3]) = (
     [0.5802316909328797, -0.6020537887774594, 0.10357309969514608],
 );
 
-#[test]
-fn the_door_larger_than_the_view_is_found_within_the_bar() {
+/// The demo cell at `seed` with the arm at the capture joints `q`: the door's model, the
+/// simulated Zivid, and the true `T_base_part` of the door and `T_base_camera`.
+struct DoorView {
+    part: Part,
+    zivid: SimSensorDevice,
+    t_base_part: Isometry3<f64>,
+    t_base_camera: Isometry3<f64>,
+}
+
+fn door_view(seed: u64, q: &[f64; 6]) -> DoorView {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
     let cell = CellDescription::load(&path).unwrap();
-    let mut world = World::new(&cell, Some(3)).unwrap();
-    world.set_joint_targets(&CAPTURE_Q).unwrap();
+    let mut world = World::new(&cell, Some(seed)).unwrap();
+    world.set_joint_targets(q).unwrap();
     world.step(0.0);
     let truth = GroundTruth::of(&world);
     let t_base_part = *truth.parts["door"].iso();
     let t_base_camera = *truth.sensors["zivid"].t_base_camera.iso();
     let world = Arc::new(Mutex::new(world));
-    let mut zivid = SimSensorDevice::new(world, "zivid", None).unwrap();
-    let part = build_part(&cell, "door").unwrap();
+    DoorView {
+        part: build_part(&cell, "door").unwrap(),
+        zivid: SimSensorDevice::new(world, "zivid", None).unwrap(),
+        t_base_part,
+        t_base_camera,
+    }
+}
+
+#[test]
+fn the_door_larger_than_the_view_is_found_within_the_bar() {
+    let DoorView {
+        part,
+        mut zivid,
+        t_base_part,
+        t_base_camera,
+    } = door_view(3, &CAPTURE_Q);
     // Three frames of the sensor's noise: the slide search alone left them 0.4, 2.0 and 0.2 mm
     // off along the axis; measured at the skin's end they are all within 0.05 mm.
     for frame in 0..3 {
@@ -99,26 +119,21 @@ const CAPTURE_Q_11: [f64; 6] = [
 /// it does: from there the refinement ends within the bar.
 #[test]
 fn a_pose_turned_along_the_skin_comes_back_to_the_truth() {
-    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
-    let cell = CellDescription::load(&path).unwrap();
-    let mut world = World::new(&cell, Some(11)).unwrap();
-    world.set_joint_targets(&CAPTURE_Q_11).unwrap();
-    world.step(0.0);
-    let truth = GroundTruth::of(&world);
-    let t_base_part = *truth.parts["door"].iso();
-    let t_base_camera = *truth.sensors["zivid"].t_base_camera.iso();
-    let world = Arc::new(Mutex::new(world));
-    let mut zivid = SimSensorDevice::new(world, "zivid", None).unwrap();
-    let part = build_part(&cell, "door").unwrap();
+    let DoorView {
+        part,
+        mut zivid,
+        t_base_part,
+        t_base_camera,
+    } = door_view(11, &CAPTURE_Q_11);
     let (capture, _) = zivid.render_capture().unwrap();
-    let mut cfg = SceneConfig {
-        voxel: part.config.spacing,
-        crop: Some(CropBox::aligned(CROP.0, CROP.1)),
-        ..Default::default()
-    };
-    cfg.view.t_scene_camera = t_base_camera;
-    cfg.view.image = Some(with_image_size(&capture.intrinsics, &capture.cloud));
-    let scene = prepare_scene(&cloud_in_base(&capture.cloud, &t_base_camera), &cfg).unwrap();
+    let scene = prepare_capture(
+        &part,
+        &capture.cloud,
+        Some(&capture.intrinsics),
+        &t_base_camera,
+        Some(CROP),
+    )
+    .unwrap();
     let turned = Isometry3::from_parts(
         Translation3::new(0.152686, -1.041759, 0.053727),
         UnitQuaternion::from_scaled_axis(Vector3::new(-0.0040934, 0.0852583, 0.0961217)),

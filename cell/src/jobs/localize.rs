@@ -5,7 +5,9 @@
 use crate::pose::filter::CropBox;
 use crate::pose::icp::{default_layers, Layer, Method};
 use crate::pose::io;
-use crate::pose::localize::{localize, prepare_scene, Part, PartConfig, SceneConfig};
+use crate::pose::localize::{
+    localize, prepare_scene, Part, PartConfig, PreparedScene, SceneConfig,
+};
 use crate::pose::state::{StateModel, StateReport};
 use crate::pose::verify::Verdict;
 use crate::pose::visibility::with_image_size;
@@ -130,17 +132,17 @@ pub enum NotLocated {
     Error(String),
 }
 
-/// Localize `part` in `cloud` (camera frame) seen from `t_base_camera` by a sensor with
-/// `intrinsics` (its field of view bounds which model points can be seen; an image size it
-/// lacks is taken from an ordered cloud), cropped to `crop` (`base_link`, min and max corners)
-/// when given.
-pub fn locate(
+/// The scene `part` is localized in: `cloud` (camera frame) moved into `base_link` through
+/// `t_base_camera`, seen by a sensor with `intrinsics` (its field of view bounds which model
+/// points can be seen; an image size it lacks is taken from an ordered cloud), cropped to `crop`
+/// (`base_link`, min and max corners) when given, voxelized at the part's spacing.
+pub fn prepare_capture(
     part: &Part,
     cloud: &PointCloud,
     intrinsics: Option<&Intrinsics>,
     t_base_camera: &Isometry3<f64>,
     crop: Option<([f64; 3], [f64; 3])>,
-) -> Result<Located, NotLocated> {
+) -> Result<PreparedScene, NotLocated> {
     let base_cloud = cloud_in_base(cloud, t_base_camera);
     let mut cfg = SceneConfig {
         voxel: part.config.spacing,
@@ -149,8 +151,18 @@ pub fn locate(
     cfg.view.t_scene_camera = *t_base_camera;
     cfg.view.image = intrinsics.map(|k| with_image_size(k, cloud));
     cfg.crop = crop.map(|(lo, hi)| CropBox::aligned(lo, hi));
-    let scene =
-        prepare_scene(&base_cloud, &cfg).map_err(|e| NotLocated::EmptyScene(e.to_string()))?;
+    prepare_scene(&base_cloud, &cfg).map_err(|e| NotLocated::EmptyScene(e.to_string()))
+}
+
+/// Localize `part` by global registration in the scene of [`prepare_capture`].
+pub fn locate(
+    part: &Part,
+    cloud: &PointCloud,
+    intrinsics: Option<&Intrinsics>,
+    t_base_camera: &Isometry3<f64>,
+    crop: Option<([f64; 3], [f64; 3])>,
+) -> Result<Located, NotLocated> {
+    let scene = prepare_capture(part, cloud, intrinsics, t_base_camera, crop)?;
     let loc = localize(part, &scene, None).map_err(|e| NotLocated::Error(e.to_string()))?;
     match loc.verdict {
         Verdict::Found => Ok(Located {

@@ -15,7 +15,7 @@ use super::mesh::Mesh;
 use super::metrics::{add, add_s, mspd, mssd, pose_error};
 use super::synth;
 use super::verify::Verdict;
-use super::visibility::View;
+use super::visibility::{with_image_size, View};
 use cell_types::Intrinsics;
 use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
 use rand::{Rng, SeedableRng};
@@ -296,11 +296,7 @@ pub fn evaluate(parts: &[(Part, Mesh)], cfg: &EvalConfig) -> Result<Report, Loca
                 // points outside the image are not visible, and an end of the part's surface
                 // can be told from the image's edge (the door's slide, `surface_end`).
                 view: View {
-                    image: Some(Intrinsics {
-                        width: Some(opts.width as u32),
-                        height: Some(opts.height as u32),
-                        ..opts.intrinsics.clone()
-                    }),
+                    image: Some(with_image_size(&opts.intrinsics, &cloud)),
                     ..View::default()
                 },
                 ..Default::default()
