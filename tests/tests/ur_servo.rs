@@ -119,12 +119,11 @@ async fn ten_second_servo_stream_follows_the_commanded_path() {
     done.store(true, Ordering::Release);
     recorder.await.unwrap();
 
-    // every deadline was written or counted as missed (a loaded machine skips some)
-    assert!(
-        report.cycles + report.missed_cycles >= 5301,
-        "{} setpoints written, {} missed",
-        report.cycles,
-        report.missed_cycles
+    // every sample was written, those after a late wake-up included (LatePolicy::Delay)
+    assert_eq!(
+        report.cycles, 5301,
+        "{} setpoints written, {} deadlines missed",
+        report.cycles, report.missed_cycles
     );
     assert!(report.error.is_none());
     let rec = rec.lock().unwrap().clone();
@@ -175,6 +174,99 @@ async fn ten_second_servo_stream_follows_the_commanded_path() {
     let lag = rec[i_peak].0 - t_start - t_peak_cmd;
     eprintln!("peak lag {lag:.4} s");
     assert!((-0.05..0.25).contains(&lag), "peak lag {lag} s");
+    ctl.close().await;
+    h.shutdown();
+}
+
+/// A circle of radius `r` (rad) in joints 0 and 3, once round in `duration` s, starting and
+/// ending at rest: the angle along it follows 2π·(t/T − sin(2πt/T)/2π).
+fn circle(q0: [f64; 6], r: f64, duration: f64, dt: f64) -> JointTrajectory {
+    let n = (duration / dt).round() as usize;
+    let q = (0..=n)
+        .map(|i| {
+            let u = i as f64 * dt / duration;
+            let phi = 2.0 * PI * u - (2.0 * PI * u).sin();
+            let mut q = q0;
+            q[0] += r * (phi.cos() - 1.0);
+            q[3] += r * phi.sin();
+            q
+        })
+        .collect();
+    JointTrajectory::new(dt, q).unwrap()
+}
+
+/// The emulator's control thread held up for 150 ms mid-stream (as a loaded host does to it)
+/// runs the cycles it owes with the setpoints each of them would have read, so the robot keeps
+/// to the path instead of cutting straight across to the setpoint written last.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
+    let h = start_emulator(EmuOptions::new(72)).await;
+    let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
+    let q0 = ctl.rtde().latest().data.target_q;
+    // peak joint speed r·4π/T = 0.63 rad/s: 150 ms there is an arc of 0.47 rad, whose chord
+    // lies 5.5 mrad inside the circle
+    let traj = circle(q0, 0.2, 4.0, 0.002);
+
+    let rec: Arc<Mutex<Vec<Sample>>> = Arc::default();
+    let done = Arc::new(AtomicBool::new(false));
+    let recorder = {
+        let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe());
+        tokio::spawn(async move {
+            while !done.load(Ordering::Acquire) {
+                if rx.changed().await.is_err() {
+                    break;
+                }
+                let s = rx.borrow_and_update().data;
+                rec.lock().unwrap().push((s.timestamp, s.actual_q));
+            }
+        })
+    };
+    // the demo's servo settings: tight tracking (time constant 9 ms)
+    let servo = ctl
+        .servo(ServoParams {
+            time: 0.002,
+            lookahead: 0.03,
+            gain: 1000.0,
+        })
+        .await
+        .expect("servo starts");
+    let late_before = h.loop_stats().late_cycles;
+    let stall = async {
+        tokio::time::sleep(Duration::from_millis(2000)).await;
+        h.with_controller(|_| std::thread::sleep(Duration::from_millis(150)));
+    };
+    let opts = StreamOptions {
+        hold_cycles: 100,
+        ..Default::default()
+    };
+    let ((servo, res), ()) = tokio::join!(stream_trajectory(servo, traj.clone(), opts), stall);
+    let report = match res {
+        Ok(r) => r,
+        Err((e, r)) => panic!("stream ended early: {e}; {r:?}"),
+    };
+    eprintln!("stream report: {report:?}");
+    let stop = servo.stop(4.0).await.unwrap();
+    let mut rx = ctl.subscribe();
+    tokio::time::timeout(
+        Duration::from_secs(1),
+        rx.wait_for(|s| seq_reached(s.data.ack_seq, stop)),
+    )
+    .await
+    .expect("stop acknowledged")
+    .unwrap();
+    done.store(true, Ordering::Release);
+    recorder.await.unwrap();
+    // the stall happened: the control thread ran late
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    let late = h.loop_stats().late_cycles - late_before;
+    assert!(late >= 50, "only {late} late controller cycles: no stall");
+
+    let actual: Vec<[f64; 6]> = rec.lock().unwrap().iter().map(|r| r.1).collect();
+    let e_actual = monotone_path_error(&actual, &traj.q, 250);
+    let e_cover = monotone_path_error(&traj.q, &actual, 250);
+    eprintln!("path error: actual→commanded {e_actual:e} rad, commanded→actual {e_cover:e} rad");
+    assert!(e_actual < 1e-3, "robot left the path by {e_actual:e} rad");
+    assert!(e_cover < 1e-3, "path not covered: {e_cover:e} rad");
     ctl.close().await;
     h.shutdown();
 }

@@ -15,7 +15,7 @@ use drivers::ur::rtde::{
     read_package, ClientPackage, ControllerVersion, MessageLevel, ProtocolVersion, RobotPackage,
     SetupField, TextMessage, VarType,
 };
-use std::collections::HashMap;
+use std::collections::{HashMap, VecDeque};
 use std::net::{IpAddr, Ipv4Addr, SocketAddr};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
@@ -84,11 +84,25 @@ enum Cmd {
 /// Cycles of state kept for RTDE writers that wake up late (they send every package).
 const HISTORY: usize = 64;
 
+/// RTDE input packages waiting for the cycle that would have read them. Beyond this many (a
+/// control thread that stopped cycling), the oldest is applied at once so memory stays bounded.
+const PENDING_MAX: usize = 4096;
+
+/// One RTDE input package: when it arrived and the fields it sets.
+type InputPackage = (Instant, Vec<(In, RV)>);
+
 struct Shared {
     state: RobotState,
     /// `history[cycle % HISTORY]`: the state published at that cycle.
     history: Vec<RobotState>,
     inputs: Inputs,
+    /// Input packages not yet applied, in arrival order. A real controller reads its inputs
+    /// at the start of each 2 ms cycle; when the emulator's thread is held up (a loaded host)
+    /// and then runs the cycles it owes back to back, each of those cycles reads only the
+    /// packages that had arrived by its own nominal start. Applying the newest inputs to all of
+    /// them instead would make a servo stream jump from the setpoint before the stall to the
+    /// one after it, and the robot would cut across the path.
+    pending: VecDeque<InputPackage>,
     messages: Vec<(u64, TextMsg)>,
     contacts: Vec<ContactEvent>,
     /// input name → owning RTDE connection id
@@ -152,6 +166,7 @@ impl Emulator {
                 slider: 1.0,
                 ..Default::default()
             },
+            pending: VecDeque::new(),
             messages: Vec::new(),
             contacts: Vec::new(),
             owners: HashMap::new(),
@@ -358,6 +373,18 @@ fn control_loop(
             }
         }
         if let Ok(mut s) = shared.lock() {
+            // the packages that arrived before the next cycle's nominal start: all of them
+            // when the loop is on time, only the ones this cycle would have seen when it is
+            // catching up after a stall
+            let next_start = start + period * n.wrapping_add(1);
+            let s = &mut *s;
+            while s.pending.front().is_some_and(|(t, _)| *t < next_start) {
+                if let Some((_, fields)) = s.pending.pop_front() {
+                    for (f, v) in fields {
+                        s.inputs.set(f, v);
+                    }
+                }
+            }
             s.inputs.apply(&mut c.st);
         }
         c.step();
@@ -562,14 +589,14 @@ async fn rtde_conn(
     mut tick: watch::Receiver<u64>,
 ) {
     let (mut r, mut w) = sock.into_split();
-    let (in_tx, mut in_rx) = tokio::sync::mpsc::channel::<(u8, Vec<u8>)>(64);
+    let (in_tx, mut in_rx) = tokio::sync::mpsc::channel::<(u8, Vec<u8>, Instant)>(64);
     // reader task: decodes client packages, forwards them
     let reader = tokio::spawn(async move {
         let mut buf = Vec::new();
         loop {
             match read_package(&mut r, &mut buf).await {
                 Ok(t) => {
-                    if in_tx.send((t, buf.clone())).await.is_err() {
+                    if in_tx.send((t, buf.clone(), Instant::now())).await.is_err() {
                         return;
                     }
                 }
@@ -590,7 +617,7 @@ async fn rtde_conn(
     'conn: loop {
         tokio::select! {
             pkg = in_rx.recv() => {
-                let Some((t, payload)) = pkg else { break 'conn };
+                let Some((t, payload, arrived)) = pkg else { break 'conn };
                 let p = match ClientPackage::decode(t, &payload, version) {
                     Ok(p) => p,
                     Err(e) => {
@@ -689,9 +716,16 @@ async fn rtde_conn(
                             }
                             if vals.len() == fields.len() && cur.is_empty() {
                                 if let Ok(mut s) = shared.lock() {
-                                    for ((f, _), v) in fields.iter().zip(vals) {
-                                        s.inputs.set(*f, v);
+                                    let s = &mut *s;
+                                    if s.pending.len() >= PENDING_MAX {
+                                        if let Some((_, old)) = s.pending.pop_front() {
+                                            for (f, v) in old {
+                                                s.inputs.set(f, v);
+                                            }
+                                        }
                                     }
+                                    let set = fields.iter().map(|(f, _)| *f).zip(vals).collect();
+                                    s.pending.push_back((arrived, set));
                                 }
                             } else {
                                 tracing::debug!("rtde: input package for recipe {recipe_id} has the wrong size");
