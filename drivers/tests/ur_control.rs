@@ -259,7 +259,8 @@ async fn servo_stream_follows_the_commanded_path() {
     let rep = rep.unwrap();
     servo.stop(2.0).await.unwrap();
     eprintln!("{rep:#?}");
-    assert_eq!(rep.cycles + rep.missed_cycles, 1000 + 10 + 1);
+    // every sample is written, late ones included (LatePolicy::Delay)
+    assert_eq!(rep.cycles, 1000 + 10 + 1);
     assert!(rep.ack_latency_us.count > 100);
     assert!(rep.period_error_us.count as u64 >= rep.cycles - 1);
     // every applied setpoint lies on the commanded path, in time order, and the end is reached

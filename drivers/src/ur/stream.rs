@@ -72,6 +72,55 @@ pub struct StreamOptions {
     /// `None` keeps the thread's scheduling. When the OS refuses (no `CAP_SYS_NICE` or
     /// `RLIMIT_RTPRIO`), the loop runs at normal priority, logs a warning and the report says so.
     pub realtime_priority: Option<i32>,
+    /// What a wake-up a whole period or more late does to the rest of the trajectory.
+    pub on_late: LatePolicy,
+}
+
+/// What the loop does after it wakes up one or more whole periods late (a stalled host).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LatePolicy {
+    /// Write the next sample and move every later deadline back by the delay: the robot pauses
+    /// on the path and the trajectory ends that much later. `servoj` holds the last setpoint
+    /// while none comes, so this keeps the TCP on the programmed path (what a process path such
+    /// as a spray pass needs); it is also what ur_rtde's `initPeriod`/`waitPeriod` loop does.
+    #[default]
+    Delay,
+    /// Skip the samples whose deadlines passed and write the one due now: the timing is kept,
+    /// but the robot goes straight from where it held to the new setpoint, cutting across a
+    /// curved path.
+    Skip,
+}
+
+/// What one late wake-up does: deadlines counted missed, samples skipped, deadlines moved.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Late {
+    missed: u64,
+    skip: u64,
+    shift: u64,
+}
+
+impl LatePolicy {
+    /// For a wake-up `lateness` after its deadline, with `remaining` samples after the one due.
+    fn apply(self, lateness: Duration, period: Duration, remaining: u64) -> Late {
+        let passed = (lateness.as_nanos() / period.as_nanos()) as u64;
+        match self {
+            // the next sample goes now; every later deadline moves back by the passed ones
+            LatePolicy::Delay => Late {
+                missed: passed,
+                skip: 0,
+                shift: passed,
+            },
+            // the samples whose deadlines passed are dropped, but the last one is always written
+            LatePolicy::Skip => {
+                let skip = passed.min(remaining);
+                Late {
+                    missed: skip,
+                    skip,
+                    shift: 0,
+                }
+            }
+        }
+    }
 }
 
 impl StreamOptions {
@@ -101,6 +150,7 @@ impl Default for StreamOptions {
             late_threshold: Duration::from_micros(100),
             hold_cycles: 10,
             realtime_priority: Some(80),
+            on_late: LatePolicy::Delay,
         }
     }
 }
@@ -140,7 +190,9 @@ pub struct StreamReport {
     pub cycles: u64,
     /// Cycles whose start was later than `late_threshold` after the deadline.
     pub late_cycles: u64,
-    /// Deadlines skipped entirely because the loop woke more than a period late.
+    /// Deadlines passed over because the loop woke a whole period or more late. Under
+    /// [`LatePolicy::Delay`] their samples are still written, later; under
+    /// [`LatePolicy::Skip`] they are dropped.
     pub missed_cycles: u64,
     /// Robot cycles (RTDE packages) in which the applied setpoint did not advance.
     pub underruns: u64,
@@ -240,12 +292,14 @@ impl ServoStreamer {
         let total = (traj.duration() / p_s).ceil() as u64 + self.opts.hold_cycles as u64 + 1;
         let start = Instant::now() + period;
         let mut k: u64 = 0;
+        // deadlines passed over by a late wake-up under `LatePolicy::Delay`
+        let mut shifted: u64 = 0;
         let mut prev_write: Option<Instant> = None;
         let mut last_pkg = servo.state().seq;
         let mut last_ack = servo.state().data.servo_ack;
         let mut first_seq: Option<i32> = None;
         while k < total {
-            let deadline = start + period.mul_f64(k as f64);
+            let deadline = start + period.mul_f64((k + shifted) as f64);
             // sleep coarsely, then spin to the deadline
             let now = Instant::now();
             if deadline > now + self.opts.spin {
@@ -256,12 +310,10 @@ impl ServoStreamer {
             }
             let woke = Instant::now();
             let lateness = woke - deadline;
-            if lateness >= period {
-                // skip the deadlines that passed, but always write the last sample
-                let skip = ((lateness.as_nanos() / period.as_nanos()) as u64).min(total - 1 - k);
-                self.missed += skip;
-                k += skip;
-            }
+            let late = self.opts.on_late.apply(lateness, period, total - 1 - k);
+            self.missed += late.missed;
+            shifted += late.shift;
+            k += late.skip;
             if lateness > self.opts.late_threshold {
                 self.late += 1;
             }
@@ -426,6 +478,44 @@ pub async fn stream_trajectory(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_late_wake_up_delays_the_rest_or_skips_ahead_as_chosen() {
+        let period = Duration::from_millis(2);
+        // 9.5 ms late: four whole deadlines passed
+        let late = Duration::from_micros(9500);
+        assert_eq!(
+            LatePolicy::Delay.apply(late, period, 100),
+            Late {
+                missed: 4,
+                skip: 0,
+                shift: 4
+            }
+        );
+        assert_eq!(
+            LatePolicy::Skip.apply(late, period, 100),
+            Late {
+                missed: 4,
+                skip: 4,
+                shift: 0
+            }
+        );
+        // skipping never passes the last sample; delaying never drops one
+        assert_eq!(LatePolicy::Skip.apply(late, period, 2).skip, 2);
+        assert_eq!(LatePolicy::Delay.apply(late, period, 2).shift, 4);
+        // under a period late is on time for both
+        let small = Duration::from_micros(1999);
+        for p in [LatePolicy::Delay, LatePolicy::Skip] {
+            assert_eq!(
+                p.apply(small, period, 100),
+                Late {
+                    missed: 0,
+                    skip: 0,
+                    shift: 0
+                }
+            );
+        }
+    }
 
     #[test]
     fn options_out_of_range_are_refused_before_streaming() {
