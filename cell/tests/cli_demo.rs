@@ -7,7 +7,6 @@ use serde_json::Value;
 use support::{run, scratch};
 
 #[test]
-#[ignore = "long (2-3 min) and timing-sensitive on a 2-core VM: at seed 3 (release, 2026-12-24) every bar was met (door 0.021 mm / 0.004 deg since its slide is set by the end of its skin), but the streamed paths vary with the machine's servo timing (plate 0.22-0.82 mm of the 1 mm bar; issue 5); run with --ignored"]
 fn demo_meets_every_bar_and_writes_its_artifacts() {
     let out = scratch("cli_demo", "out");
     let _ = std::fs::remove_dir_all(&out);

@@ -9,7 +9,6 @@
 use cell::demo::{run, DemoOptions, BAR_PATH_MM};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "timing-sensitive on a 2-core VM (issue 5): alone (2026-12-24 03:14, test profile) seeds 11-13 met the 1 mm path bar (0.06-0.42 mm), but in the full suite 20 min later the seed-11 door's path was 1.43 mm (tracking 0.0033 rad against 0.00008) with its localization 0.012 mm; run with --ignored"]
 async fn every_demo_part_follows_its_true_path_within_a_millimetre() {
     let mut worst: Vec<String> = Vec::new();
     for seed in [11u64, 12, 13] {
