@@ -114,6 +114,32 @@ pub struct PartResult {
     pub pass: bool,
 }
 
+impl PartResult {
+    /// Nothing measured yet.
+    fn new(name: &str, program: &str, truth: Pose, state_true: Option<String>) -> Self {
+        PartResult {
+            name: name.to_string(),
+            program: program.to_string(),
+            localization_error_mm: None,
+            localization_error_deg: None,
+            path_error_mm: None,
+            path_error_actual_mm: None,
+            path_error_coverage_mm: None,
+            executed: false,
+            tracking_error_rad: None,
+            program_duration_s: None,
+            min_clearance_m: None,
+            t_base_part_estimated: None,
+            t_base_part_true: truth,
+            state: None,
+            state_true,
+            stages: BTreeMap::new(),
+            error: None,
+            pass: false,
+        }
+    }
+}
+
 /// The demo's report (DESIGN §5 keys first).
 #[derive(Clone, Debug, Serialize)]
 pub struct DemoReport {
@@ -318,26 +344,7 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             calibration.pose.iso(),
             &q_from,
         );
-        let mut result = PartResult {
-            name: part.clone(),
-            program: program.clone(),
-            localization_error_mm: None,
-            localization_error_deg: None,
-            path_error_mm: None,
-            path_error_actual_mm: None,
-            path_error_coverage_mm: None,
-            executed: false,
-            tracking_error_rad: None,
-            program_duration_s: None,
-            min_clearance_m: None,
-            t_base_part_estimated: None,
-            t_base_part_true: truth,
-            state: None,
-            state_true: gt.part_states.get(part).cloned(),
-            stages: BTreeMap::new(),
-            error: None,
-            pass: false,
-        };
+        let mut result = PartResult::new(part, program, truth, gt.part_states.get(part).cloned());
         let q_capture = match view {
             Ok(v) => v,
             Err(e) => {
@@ -357,16 +364,24 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
             dry_run: false,
             previous_state: None,
         };
+        // the localize stage's record: the pose is known from there on, even when a later
+        // stage stops the job
+        let mut localized: Option<Value> = None;
         let outcome = run_job(&rt, &req, &journal, &abort, |p: &Progress| match p {
             Progress::Started(_) => {}
             Progress::Finished {
                 stage,
                 seconds,
                 data,
-            } => say(format!(
-                "job {part}: {stage} {seconds:.2} s{}",
-                stage_note(*stage, data)
-            )),
+            } => {
+                if *stage == crate::jobs::Stage::Localize {
+                    localized = Some(data.clone());
+                }
+                say(format!(
+                    "job {part}: {stage} {seconds:.2} s{}",
+                    stage_note(*stage, data)
+                ))
+            }
         })
         .await;
         match outcome {
@@ -385,6 +400,9 @@ pub async fn run(opts: &DemoOptions) -> anyhow::Result<DemoReport> {
                         std::fs::write(&p, programs::validate::plot::clearance_svg(report, 0.0))?;
                         artifacts_written.push(p.display().to_string());
                     }
+                }
+                if let Some(data) = &localized {
+                    localization_from_record(data, &truth, &mut result);
                 }
                 result.error = Some(e.to_string());
             }
@@ -714,6 +732,25 @@ fn capture_view(
 }
 
 /// Localization and path errors of a finished job against the ground truth.
+fn set_localization(r: &mut PartResult, t_base_part: &Pose, truth: &Pose) {
+    let (m, rad) = pose_error(t_base_part.iso(), truth.iso());
+    r.localization_error_mm = Some(m * 1e3);
+    r.localization_error_deg = Some(rad.to_degrees());
+    r.t_base_part_estimated = Some(*t_base_part);
+}
+
+/// The localization of a job that stopped after its localize stage, from that stage's record
+/// (a serialized `jobs::Located`).
+fn localization_from_record(data: &Value, truth: &Pose, r: &mut PartResult) {
+    if let Ok(t) = serde_json::from_value::<Pose>(data["T_base_part"].clone()) {
+        set_localization(r, &t, truth);
+    }
+    let state = &data["state"];
+    if state["status"].as_str() == Some("found") {
+        r.state = state["state"].as_str().map(String::from);
+    }
+}
+
 fn evaluate_part(
     cell: &CellDescription,
     o: &JobOutcome,
@@ -726,10 +763,7 @@ fn evaluate_part(
     r.program_duration_s = Some(o.prepared.duration_s);
     r.min_clearance_m = Some(o.prepared.report.min_clearance_m);
     if let Some(l) = &o.located {
-        let (m, rad) = pose_error(l.t_base_part.iso(), truth.iso());
-        r.localization_error_mm = Some(m * 1e3);
-        r.localization_error_deg = Some(rad.to_degrees());
-        r.t_base_part_estimated = Some(l.t_base_part);
+        set_localization(r, &l.t_base_part, truth);
         r.state = l.state.as_ref().and_then(|s| s.state()).map(String::from);
     }
     let Some(ex) = &o.execution else {
@@ -785,4 +819,48 @@ fn evaluate_part(
     r.path_error_coverage_mm = Some(c * 1e3);
     r.path_error_mm = Some(a.max(c) * 1e3);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::jobs::localize::Located;
+
+    /// A job stopped after its localize stage (a tracking error, say) still reports how far the
+    /// located pose was from the truth, read back from the stage's record.
+    #[test]
+    fn a_job_stopped_after_localizing_still_reports_its_localization_error() {
+        let truth = Pose(Isometry3::from_parts(
+            Translation3::new(0.8, -0.2, 0.1),
+            UnitQuaternion::from_euler_angles(0.0, 0.0, 0.5),
+        ));
+        // 0.3 mm along y and 0.02° about z off the truth, in the base frame
+        let located = Pose(
+            Isometry3::from_parts(
+                Translation3::new(0.0, 0.0003, 0.0),
+                UnitQuaternion::from_euler_angles(0.0, 0.0, 0.02f64.to_radians()),
+            ) * truth.0,
+        );
+        let record = serde_json::to_value(Located {
+            part: "box".into(),
+            t_base_part: located,
+            fitness: 0.99,
+            rmse_m: 1e-4,
+            coverage: 0.8,
+            hypotheses: 1,
+            scene_points: 1000,
+            state: None,
+        })
+        .unwrap();
+        let mut r = PartResult::new("box", "p", truth, None);
+        localization_from_record(&record, &truth, &mut r);
+        assert_eq!(r.t_base_part_estimated, Some(located));
+        let deg = r.localization_error_deg.unwrap();
+        assert!((deg - 0.02).abs() < 1e-9, "{deg}");
+        // the turn about z moves the part's origin too: the error is at the part's origin
+        let (m, _) = pose_error(located.iso(), truth.iso());
+        assert!((r.localization_error_mm.unwrap() - m * 1e3).abs() < 1e-12);
+        assert!(m > 0.0003 - 1e-9);
+        assert_eq!(r.state, None);
+    }
 }
