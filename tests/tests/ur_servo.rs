@@ -79,13 +79,13 @@ async fn ten_second_servo_stream_follows_the_commanded_path() {
     let rec: Arc<Mutex<Vec<Sample>>> = Arc::default();
     let done = Arc::new(AtomicBool::new(false));
     let recorder = {
-        let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe());
+        let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe_all());
         tokio::spawn(async move {
             while !done.load(Ordering::Acquire) {
-                if rx.changed().await.is_err() {
-                    break;
-                }
-                let s = rx.borrow_and_update().data;
+                let s = match rx.recv().await {
+                    Ok(s) => s.data,
+                    Err(e) => panic!("recorder: {e}"),
+                };
                 rec.lock().unwrap().push((s.timestamp, s.actual_q));
             }
         })
@@ -210,13 +210,13 @@ async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
     let rec: Arc<Mutex<Vec<Sample>>> = Arc::default();
     let done = Arc::new(AtomicBool::new(false));
     let recorder = {
-        let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe());
+        let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe_all());
         tokio::spawn(async move {
             while !done.load(Ordering::Acquire) {
-                if rx.changed().await.is_err() {
-                    break;
-                }
-                let s = rx.borrow_and_update().data;
+                let s = match rx.recv().await {
+                    Ok(s) => s.data,
+                    Err(e) => panic!("recorder: {e}"),
+                };
                 rec.lock().unwrap().push((s.timestamp, s.actual_q));
             }
         })

@@ -107,13 +107,19 @@ pub async fn stream(
     let recorded: Arc<Mutex<Vec<StateSample>>> = Arc::default();
     let done = Arc::new(AtomicBool::new(false));
     let recorder = {
-        let (rec, done, mut rx) = (recorded.clone(), done.clone(), rt.control.subscribe());
+        // every package, not the newest: a recorder woken late would otherwise skip the
+        // packages in between, and the gap would read as the robot cutting across the path
+        let (rec, done, mut rx) = (recorded.clone(), done.clone(), rt.control.subscribe_all());
         tokio::spawn(async move {
             while !done.load(Ordering::Acquire) {
-                if rx.changed().await.is_err() {
-                    break;
-                }
-                let s = rx.borrow_and_update().data;
+                let s = match rx.recv().await {
+                    Ok(s) => s.data,
+                    Err(tokio::sync::broadcast::error::RecvError::Lagged(n)) => {
+                        tracing::warn!("execute: the recorder lost {n} state packages");
+                        continue;
+                    }
+                    Err(tokio::sync::broadcast::error::RecvError::Closed) => break,
+                };
                 if let Ok(mut r) = rec.lock() {
                     r.push(StateSample {
                         time: s.timestamp,

@@ -407,6 +407,11 @@ impl UrControl {
         self.rtde.subscribe()
     }
 
+    /// Every state package, in order ([`RtdeClient::subscribe_all`]).
+    pub fn subscribe_all(&self) -> tokio::sync::broadcast::Receiver<Snapshot<ControlState>> {
+        self.rtde.subscribe_all()
+    }
+
     /// Robot mode, safety mode, runtime state, program running, script state.
     pub fn status(&self) -> ControlStatus {
         ControlStatus::from_state(&self.rtde.latest().data)

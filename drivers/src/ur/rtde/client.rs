@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use tokio::io::{AsyncWriteExt, BufReader};
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::net::TcpStream;
-use tokio::sync::{mpsc, watch};
+use tokio::sync::{broadcast, mpsc, watch};
 
 /// Reconnection policy: exponential backoff from `initial` doubling up to `max`.
 #[derive(Debug, Clone)]
@@ -174,6 +174,24 @@ pub struct Snapshot<O> {
     pub received: Instant,
 }
 
+/// Packages kept for [`RtdeClient::subscribe_all`] receivers: 4 s at 500 Hz.
+const EVERY_CAPACITY: usize = 2048;
+
+/// Where the reader publishes each output package: the newest-state watch and the lossless
+/// broadcast.
+struct StateTx<O> {
+    newest: watch::Sender<Snapshot<O>>,
+    every: broadcast::Sender<Snapshot<O>>,
+}
+
+impl<O: Recipe> StateTx<O> {
+    fn publish(&self, s: Snapshot<O>) {
+        self.newest.send_replace(s);
+        // no receiver is not an error: nobody is recording
+        let _ = self.every.send(s);
+    }
+}
+
 /// State of the link, published on a watch channel.
 #[derive(Debug, Clone, PartialEq)]
 pub enum LinkState {
@@ -238,6 +256,7 @@ struct Shared {
 pub struct RtdeClient<O: Recipe> {
     shared: Arc<Shared>,
     state: watch::Receiver<Snapshot<O>>,
+    every: broadcast::Sender<Snapshot<O>>,
     link: watch::Receiver<LinkState>,
     shutdown: watch::Sender<bool>,
     task: tokio::task::JoinHandle<()>,
@@ -497,11 +516,16 @@ impl<O: Recipe> RtdeClient<O> {
             unexpected: AtomicU64::new(0),
             replies: tokio::sync::Mutex::new(reply_rx),
         });
-        let (state_tx, state) = watch::channel(Snapshot {
+        let (newest, state) = watch::channel(Snapshot {
             data: O::default(),
             seq: 0,
             received: Instant::now(),
         });
+        let (every, _) = broadcast::channel(EVERY_CAPACITY);
+        let state_tx = StateTx {
+            newest,
+            every: every.clone(),
+        };
         let (link_tx, link) = watch::channel(LinkState::Connected {
             protocol: est.protocol,
             controller: est.controller,
@@ -519,6 +543,7 @@ impl<O: Recipe> RtdeClient<O> {
         Ok(RtdeClient {
             shared,
             state,
+            every,
             link,
             shutdown,
             task,
@@ -534,6 +559,14 @@ impl<O: Recipe> RtdeClient<O> {
     /// A receiver of the newest output state (each `changed()` wakes on a new package).
     pub fn subscribe(&self) -> watch::Receiver<Snapshot<O>> {
         self.state.clone()
+    }
+
+    /// A receiver of every output package, in order: what a recorder needs, since the
+    /// [`subscribe`](Self::subscribe) receiver keeps only the newest and a task that wakes late
+    /// misses the packages in between. A receiver more than 2048 packages (4 s at 500 Hz)
+    /// behind gets `RecvError::Lagged` with the number lost.
+    pub fn subscribe_all(&self) -> broadcast::Receiver<Snapshot<O>> {
+        self.every.subscribe()
     }
 
     /// A receiver of the link state.
@@ -720,7 +753,7 @@ async fn run<O: Recipe>(
     shared: Arc<Shared>,
     cfg: RtdeConfig,
     first: Established,
-    state_tx: watch::Sender<Snapshot<O>>,
+    state_tx: StateTx<O>,
     link_tx: watch::Sender<LinkState>,
     reply_tx: mpsc::UnboundedSender<RobotPackage>,
     mut shutdown: watch::Receiver<bool>,
@@ -805,7 +838,7 @@ async fn session<O: Recipe>(
     reader: &mut BufReader<OwnedReadHalf>,
     protocol: ProtocolVersion,
     output_id: Option<u8>,
-    state_tx: &watch::Sender<Snapshot<O>>,
+    state_tx: &StateTx<O>,
     reply_tx: &mpsc::UnboundedSender<RobotPackage>,
     seq: &mut u64,
 ) -> RtdeError {
@@ -840,7 +873,7 @@ async fn session<O: Recipe>(
                     Ok(data) => {
                         *seq += 1;
                         shared.packages.fetch_add(1, Ordering::Relaxed);
-                        state_tx.send_replace(Snapshot {
+                        state_tx.publish(Snapshot {
                             data,
                             seq: *seq,
                             received: Instant::now(),
