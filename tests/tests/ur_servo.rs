@@ -3,7 +3,7 @@
 //! (RTDE `actual_q`) matches the commanded one.
 
 use cell_e2e::*;
-use drivers::ur::control::{seq_reached, ServoParams};
+use drivers::ur::control::{seq_reached, ServoParams, ServoStream, UrControl};
 use drivers::ur::stream::{stream_trajectory, JointTrajectory, StreamOptions};
 use std::f64::consts::PI;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -67,6 +67,56 @@ fn monotone_path_error(from: &[[f64; 6]], to: &[[f64; 6]], window: usize) -> f64
     worst
 }
 
+/// Records `(timestamp, actual_q)` of every RTDE state package from `start` to `finish`.
+struct Recorder {
+    samples: Arc<Mutex<Vec<Sample>>>,
+    done: Arc<AtomicBool>,
+    task: tokio::task::JoinHandle<()>,
+}
+
+impl Recorder {
+    fn start(ctl: &UrControl) -> Self {
+        let samples: Arc<Mutex<Vec<Sample>>> = Arc::default();
+        let done = Arc::new(AtomicBool::new(false));
+        let task = {
+            let (rec, done, mut rx) = (samples.clone(), done.clone(), ctl.subscribe_all());
+            tokio::spawn(async move {
+                while !done.load(Ordering::Acquire) {
+                    let s = match rx.recv().await {
+                        Ok(s) => s.data,
+                        Err(e) => panic!("recorder: {e}"),
+                    };
+                    rec.lock().unwrap().push((s.timestamp, s.actual_q));
+                }
+            })
+        };
+        Recorder {
+            samples,
+            done,
+            task,
+        }
+    }
+
+    async fn finish(self) -> Vec<Sample> {
+        self.done.store(true, Ordering::Release);
+        self.task.await.unwrap();
+        std::mem::take(&mut *self.samples.lock().unwrap())
+    }
+}
+
+/// Ends the servo stream and waits until the robot acknowledged the stop.
+async fn stop_and_wait(ctl: &UrControl, servo: ServoStream) {
+    let stop = servo.stop(4.0).await.unwrap();
+    let mut rx = ctl.subscribe();
+    tokio::time::timeout(
+        Duration::from_secs(1),
+        rx.wait_for(|s| seq_reached(s.data.ack_seq, stop)),
+    )
+    .await
+    .expect("stop acknowledged")
+    .unwrap();
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ten_second_servo_stream_follows_the_commanded_path() {
     let h = start_emulator(EmuOptions::new(71)).await;
@@ -76,20 +126,7 @@ async fn ten_second_servo_stream_follows_the_commanded_path() {
     assert_eq!(traj.q.len(), 5001);
 
     // record the actual joints through RTDE while streaming
-    let rec: Arc<Mutex<Vec<Sample>>> = Arc::default();
-    let done = Arc::new(AtomicBool::new(false));
-    let recorder = {
-        let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe_all());
-        tokio::spawn(async move {
-            while !done.load(Ordering::Acquire) {
-                let s = match rx.recv().await {
-                    Ok(s) => s.data,
-                    Err(e) => panic!("recorder: {e}"),
-                };
-                rec.lock().unwrap().push((s.timestamp, s.actual_q));
-            }
-        })
-    };
+    let recorder = Recorder::start(&ctl);
     let servo = ctl
         .servo(ServoParams::default())
         .await
@@ -107,17 +144,8 @@ async fn ten_second_servo_stream_follows_the_commanded_path() {
     };
     eprintln!("stream report: {report:?}");
     tokio::time::sleep(Duration::from_millis(20)).await;
-    let stop = servo.stop(4.0).await.unwrap();
-    let mut rx = ctl.subscribe();
-    tokio::time::timeout(
-        Duration::from_secs(1),
-        rx.wait_for(|s| seq_reached(s.data.ack_seq, stop)),
-    )
-    .await
-    .expect("stop acknowledged")
-    .unwrap();
-    done.store(true, Ordering::Release);
-    recorder.await.unwrap();
+    stop_and_wait(&ctl, servo).await;
+    let rec = recorder.finish().await;
 
     // every sample was written, those after a late wake-up included (LatePolicy::Delay)
     assert_eq!(
@@ -126,7 +154,6 @@ async fn ten_second_servo_stream_follows_the_commanded_path() {
         report.cycles, report.missed_cycles
     );
     assert!(report.error.is_none());
-    let rec = rec.lock().unwrap().clone();
     // state packages seen by the recorder (500 Hz; it may miss some on a loaded machine)
     assert!(rec.len() > 2500, "{} state packages recorded", rec.len());
     let actual: Vec<[f64; 6]> = rec.iter().map(|r| r.1).collect();
@@ -207,20 +234,7 @@ async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
     // lies 5.5 mrad inside the circle
     let traj = circle(q0, 0.2, 4.0, 0.002);
 
-    let rec: Arc<Mutex<Vec<Sample>>> = Arc::default();
-    let done = Arc::new(AtomicBool::new(false));
-    let recorder = {
-        let (rec, done, mut rx) = (rec.clone(), done.clone(), ctl.subscribe_all());
-        tokio::spawn(async move {
-            while !done.load(Ordering::Acquire) {
-                let s = match rx.recv().await {
-                    Ok(s) => s.data,
-                    Err(e) => panic!("recorder: {e}"),
-                };
-                rec.lock().unwrap().push((s.timestamp, s.actual_q));
-            }
-        })
-    };
+    let recorder = Recorder::start(&ctl);
     // the demo's servo settings: tight tracking (time constant 9 ms)
     let servo = ctl
         .servo(ServoParams {
@@ -245,23 +259,14 @@ async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
         Err((e, r)) => panic!("stream ended early: {e}; {r:?}"),
     };
     eprintln!("stream report: {report:?}");
-    let stop = servo.stop(4.0).await.unwrap();
-    let mut rx = ctl.subscribe();
-    tokio::time::timeout(
-        Duration::from_secs(1),
-        rx.wait_for(|s| seq_reached(s.data.ack_seq, stop)),
-    )
-    .await
-    .expect("stop acknowledged")
-    .unwrap();
-    done.store(true, Ordering::Release);
-    recorder.await.unwrap();
+    stop_and_wait(&ctl, servo).await;
+    let rec = recorder.finish().await;
     // the stall happened: the control thread ran late
     tokio::time::sleep(Duration::from_millis(1100)).await;
     let late = h.loop_stats().late_cycles - late_before;
     assert!(late >= 50, "only {late} late controller cycles: no stall");
 
-    let actual: Vec<[f64; 6]> = rec.lock().unwrap().iter().map(|r| r.1).collect();
+    let actual: Vec<[f64; 6]> = rec.iter().map(|r| r.1).collect();
     let e_actual = monotone_path_error(&actual, &traj.q, 250);
     let e_cover = monotone_path_error(&traj.q, &actual, 250);
     eprintln!("path error: actual→commanded {e_actual:e} rad, commanded→actual {e_cover:e} rad");
