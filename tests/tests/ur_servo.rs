@@ -275,3 +275,55 @@ async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
     ctl.close().await;
     h.shutdown();
 }
+
+/// Every worker of the caller's tokio runtime held up for 150 ms mid-stream (a blocking call
+/// in an async task, as a loaded controller process may make) does not hold up the emulator:
+/// it stands for a separate machine, so its servers run on a runtime of their own and read each
+/// setpoint when it arrives. Otherwise a burst read after the stall is applied in one cycle and
+/// the robot cuts across the path.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_held_up_caller_runtime_does_not_hold_up_the_emulator() {
+    let h = start_emulator(EmuOptions::new(73)).await;
+    let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
+    let q0 = ctl.rtde().latest().data.target_q;
+    let traj = circle(q0, 0.2, 4.0, 0.002);
+
+    let recorder = Recorder::start(&ctl);
+    let servo = ctl
+        .servo(ServoParams {
+            time: 0.002,
+            lookahead: 0.03,
+            gain: 1000.0,
+        })
+        .await
+        .expect("servo starts");
+    let stall = async {
+        tokio::time::sleep(Duration::from_millis(2000)).await;
+        // one blocking task per worker (the test body itself runs on its own thread)
+        let hold = || tokio::spawn(async { std::thread::sleep(Duration::from_millis(150)) });
+        let (a, b) = (hold(), hold());
+        a.await.unwrap();
+        b.await.unwrap();
+    };
+    let opts = StreamOptions {
+        hold_cycles: 100,
+        ..Default::default()
+    };
+    let ((servo, res), ()) = tokio::join!(stream_trajectory(servo, traj.clone(), opts), stall);
+    let report = match res {
+        Ok(r) => r,
+        Err((e, r)) => panic!("stream ended early: {e}; {r:?}"),
+    };
+    eprintln!("stream report: {report:?}");
+    stop_and_wait(&ctl, servo).await;
+    let rec = recorder.finish().await;
+
+    let actual: Vec<[f64; 6]> = rec.iter().map(|r| r.1).collect();
+    let e_actual = monotone_path_error(&actual, &traj.q, 250);
+    let e_cover = monotone_path_error(&traj.q, &actual, 250);
+    eprintln!("path error: actual→commanded {e_actual:e} rad, commanded→actual {e_cover:e} rad");
+    assert!(e_actual < 1e-3, "robot left the path by {e_actual:e} rad");
+    assert!(e_cover < 1e-3, "path not covered: {e_cover:e} rad");
+    ctl.close().await;
+    h.shutdown();
+}

@@ -248,12 +248,20 @@ fn append(
     stage: Option<&str>,
     data: Value,
 ) -> Result<(), JobError> {
-    let mut j = journal
-        .lock()
-        .map_err(|_| JobError::Journal("journal lock poisoned".into()))?;
-    j.append(id, event, stage, data)
-        .map(|_| ())
-        .map_err(|e| JobError::Journal(e.to_string()))
+    let write = || {
+        let mut j = journal
+            .lock()
+            .map_err(|_| JobError::Journal("journal lock poisoned".into()))?;
+        j.append(id, event, stage, data)
+            .map(|_| ())
+            .map_err(|e| JobError::Journal(e.to_string()))
+    };
+    // Each record is synced to disk, which can take tens of milliseconds on a loaded host;
+    // on a multi-thread runtime the other tasks of this worker move to another thread meanwhile.
+    match tokio::runtime::Handle::try_current().map(|h| h.runtime_flavor()) {
+        Ok(tokio::runtime::RuntimeFlavor::MultiThread) => tokio::task::block_in_place(write),
+        _ => write(),
+    }
 }
 
 /// The state of `part` found by the localize stage, if it has states, checked against what

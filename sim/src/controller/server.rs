@@ -131,15 +131,54 @@ pub struct EmulatorHandle {
     thread: Option<std::thread::JoinHandle<()>>,
     tasks: Vec<tokio::task::JoinHandle<()>>,
     stats: Arc<Mutex<LoopStats>>,
+    /// The servers' own runtime (see [`Emulator::start`]); shut down in the background on stop,
+    /// which closes every connection.
+    runtime: Option<tokio::runtime::Runtime>,
 }
 
 /// The emulated controller.
 pub struct Emulator;
 
 impl Emulator {
-    /// Binds every server, starts the control thread and returns at once. Must be called
-    /// inside a tokio runtime.
+    /// Binds every server, starts the control thread and returns at once.
+    ///
+    /// The servers run on a tokio runtime of the emulator's own (two worker threads), not the
+    /// caller's: the emulator stands for a separate machine, and a caller's task that blocks its
+    /// runtime's workers must not hold up the controller reading its RTDE inputs. Held up, the
+    /// reader would take in a burst of servo setpoints at once after the stall and the control
+    /// thread would apply them in one cycle, so the robot would cut across its path
+    /// (`tests/tests/ur_servo.rs::a_held_up_caller_runtime_does_not_hold_up_the_emulator`).
     pub async fn start(
+        cfg: EmulatorConfig,
+        kin: Box<dyn ArmKinematics>,
+        monitor: Option<Box<dyn ContactMonitor>>,
+    ) -> std::io::Result<EmulatorHandle> {
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(2)
+            .thread_name("ur-emulator-io")
+            .enable_all()
+            .build()?;
+        let started = runtime.spawn(Self::start_servers(cfg, kin, monitor)).await;
+        match started {
+            Ok(Ok(mut h)) => {
+                h.runtime = Some(runtime);
+                Ok(h)
+            }
+            Ok(Err(e)) => {
+                runtime.shutdown_background();
+                Err(e)
+            }
+            Err(e) => {
+                runtime.shutdown_background();
+                Err(std::io::Error::other(format!(
+                    "emulator start-up task failed: {e}"
+                )))
+            }
+        }
+    }
+
+    /// The body of [`Emulator::start`], run on the emulator's runtime.
+    async fn start_servers(
         cfg: EmulatorConfig,
         kin: Box<dyn ArmKinematics>,
         monitor: Option<Box<dyn ContactMonitor>>,
@@ -268,6 +307,7 @@ impl Emulator {
             thread: Some(thread),
             tasks,
             stats,
+            runtime: None,
         })
     }
 }
@@ -329,6 +369,10 @@ impl EmulatorHandle {
         }
         if let Some(t) = self.thread.take() {
             let _ = t.join();
+        }
+        if let Some(rt) = self.runtime.take() {
+            // not a plain drop: that blocks, and panics when called from async code
+            rt.shutdown_background();
         }
     }
 }
