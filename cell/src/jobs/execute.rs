@@ -18,8 +18,6 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tokio::sync::watch;
 
-/// Samples per streamed chunk (1 s at 500 Hz).
-const CHUNK: usize = 500;
 /// Control periods the last setpoint is held so the robot settles on it (servoj follows with a
 /// time constant of about lookahead · 300 / gain = 0.1 s).
 const HOLD_CYCLES: usize = 200;
@@ -130,7 +128,7 @@ pub async fn stream(
             }
         })
     };
-    let result = stream_chunks(rt, trajectory, dt, abort).await;
+    let result = stream_program(rt, trajectory, dt, abort).await;
     // let the recorder see the robot at rest after the stop
     tokio::time::sleep(Duration::from_millis(50)).await;
     done.store(true, Ordering::Release);
@@ -144,13 +142,15 @@ pub async fn stream(
     })
 }
 
-async fn stream_chunks(
+async fn stream_program(
     rt: &CellRuntime,
     trajectory: &[[f64; 6]],
     dt: f64,
     abort: &watch::Receiver<bool>,
 ) -> Result<StreamReport, JobError> {
-    let mut servo = rt
+    let traj = JointTrajectory::new(dt, trajectory.to_vec())
+        .map_err(|e| JobError::Program(e.to_string()))?;
+    let servo = rt
         .control
         .servo(ServoParams {
             time: dt,
@@ -159,36 +159,31 @@ async fn stream_chunks(
         })
         .await
         .map_err(|e| motion_error(Stage::Execute, e))?;
-    let mut total = StreamReport::default();
-    let mut start = 0usize;
-    let mut failure = None;
-    while start < trajectory.len() {
-        if *abort.borrow() {
-            failure = Some(JobError::Aborted(Stage::Execute));
-            break;
-        }
-        let end = (start + CHUNK).min(trajectory.len());
-        let last = end == trajectory.len();
-        let chunk = JointTrajectory::new(dt, trajectory[start..end].to_vec())
-            .map_err(|e| JobError::Program(e.to_string()))?;
-        let opts = StreamOptions {
-            period: Duration::from_secs_f64(dt),
-            hold_cycles: if last { HOLD_CYCLES } else { 0 },
-            ..Default::default()
-        };
-        let (s, res) = stream_trajectory(servo, chunk, opts).await;
-        servo = s;
-        let rep = match res {
-            Ok(r) => r,
-            Err((e, r)) => {
-                merge(&mut total, &r);
-                failure = Some(motion_error(Stage::Execute, e));
-                break;
+    // One stream over the whole program: an abort is a flag the loop checks every cycle.
+    let stop_flag = Arc::new(AtomicBool::new(false));
+    let watcher = {
+        let (flag, mut abort) = (stop_flag.clone(), abort.clone());
+        tokio::spawn(async move {
+            if abort.wait_for(|a| *a).await.is_ok() {
+                flag.store(true, Ordering::Release);
             }
-        };
-        merge(&mut total, &rep);
-        start = end;
-    }
+        })
+    };
+    let opts = StreamOptions {
+        period: Duration::from_secs_f64(dt),
+        hold_cycles: HOLD_CYCLES,
+        stop: Some(stop_flag),
+        ..Default::default()
+    };
+    let (servo, res) = stream_trajectory(servo, traj, opts).await;
+    watcher.abort();
+    let (total, failure) = match res {
+        Ok(r) => (r, None),
+        Err((ControlError::StreamStopped { .. }, r)) => {
+            (r, Some(JobError::Aborted(Stage::Execute)))
+        }
+        Err((e, r)) => (r, Some(motion_error(Stage::Execute, e))),
+    };
     let stop = servo.stop(STOP_ACC).await;
     if let Ok(seq) = stop {
         let mut rx = rt.control.subscribe();
@@ -203,35 +198,6 @@ async fn stream_chunks(
     }
     stop.map_err(|e| motion_error(Stage::Execute, e))?;
     Ok(total)
-}
-
-/// Sums counts over chunks; the percentiles are the worst chunk's.
-fn merge(total: &mut StreamReport, r: &StreamReport) {
-    // Real-time for the whole execution only when every chunk ran at the same priority.
-    let first = total.cycles == 0 && total.seconds == 0.0;
-    if first || total.realtime_priority != r.realtime_priority {
-        total.realtime_priority = if first { r.realtime_priority } else { None };
-    }
-    total.cycles += r.cycles;
-    total.late_cycles += r.late_cycles;
-    total.missed_cycles += r.missed_cycles;
-    total.underruns += r.underruns;
-    total.seconds += r.seconds;
-    for (t, x) in [
-        (&mut total.period_error_us, &r.period_error_us),
-        (&mut total.wake_latency_us, &r.wake_latency_us),
-        (&mut total.ack_latency_us, &r.ack_latency_us),
-        (&mut total.ack_latency_cycles, &r.ack_latency_cycles),
-    ] {
-        t.count += x.count;
-        t.p50 = t.p50.max(x.p50);
-        t.p99 = t.p99.max(x.p99);
-        t.max = t.max.max(x.max);
-        t.mean = t.mean.max(x.mean);
-    }
-    if r.error.is_some() {
-        total.error = r.error.clone();
-    }
 }
 
 fn max_abs<const N: usize>(v: &[f64; N]) -> f64 {

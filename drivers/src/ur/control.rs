@@ -161,6 +161,8 @@ pub enum ControlError {
     Rejected { seq: i32, code: i32 },
     #[error("control: the servo stream was stopped by the script (setpoints missing)")]
     ServoTimeout,
+    #[error("control: the servo stream was stopped by its caller after {written} samples")]
+    StreamStopped { written: u64 },
     #[error("control: the control program is not running (runtime state {0})")]
     ProgramNotRunning(RuntimeState),
     #[error("control: the control program did not start within {0:?}")]

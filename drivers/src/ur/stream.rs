@@ -10,6 +10,8 @@
 //! the core between deadlines; its previous scheduling is restored when the loop ends.
 
 use super::control::{ControlError, ServoStream};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 /// Joint samples at a fixed time step, from t = 0 (first sample) to (n-1)·dt (last sample).
@@ -74,6 +76,13 @@ pub struct StreamOptions {
     pub realtime_priority: Option<i32>,
     /// What a wake-up a whole period or more late does to the rest of the trajectory.
     pub on_late: LatePolicy,
+    /// Set by the caller to end the stream before the trajectory does (an operator's abort):
+    /// the loop checks it every cycle and ends with [`ControlError::StreamStopped`]. One stream
+    /// over a whole program with this flag, rather than a stream per chunk with a check between
+    /// them, leaves no gap between chunks in which no setpoint is written: servoj would hold
+    /// the last one, the robot would stop short at speed and then restart, and at the joints'
+    /// acceleration limits it would leave the path.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// What the loop does after it wakes up one or more whole periods late (a stalled host).
@@ -151,6 +160,7 @@ impl Default for StreamOptions {
             hold_cycles: 10,
             realtime_priority: Some(80),
             on_late: LatePolicy::Delay,
+            stop: None,
         }
     }
 }
@@ -299,6 +309,14 @@ impl ServoStreamer {
         let mut last_ack = servo.state().data.servo_ack;
         let mut first_seq: Option<i32> = None;
         while k < total {
+            if self
+                .opts
+                .stop
+                .as_ref()
+                .is_some_and(|s| s.load(Ordering::Acquire))
+            {
+                return Err(ControlError::StreamStopped { written: k });
+            }
             let deadline = start + period.mul_f64((k + shifted) as f64);
             // sleep coarsely, then spin to the deadline
             let now = Instant::now();
@@ -393,8 +411,9 @@ impl ServoStreamer {
 }
 
 /// Per-thread real-time scheduling through pthreads. Written by hand over `libc`: the
-/// scheduling crates set process-wide policy or need a thread handle of their own.
-mod realtime {
+/// scheduling crates set process-wide policy or need a thread handle of their own. Public for
+/// the simulated controller's threads, which stand for a real-time controller.
+pub mod realtime {
     /// A thread's scheduling before [`enter`], for [`leave`].
     pub struct Previous {
         policy: libc::c_int,

@@ -81,6 +81,9 @@ enum Cmd {
     Call(Box<dyn FnOnce(&mut Controller) + Send>),
 }
 
+/// `SCHED_FIFO` priority of the emulator's server threads.
+const IO_PRIORITY: i32 = 70;
+
 /// Cycles of state kept for RTDE writers that wake up late (they send every package).
 const HISTORY: usize = 64;
 
@@ -156,6 +159,17 @@ impl Emulator {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .thread_name("ur-emulator-io")
+            .on_thread_start(|| {
+                // A real controller reads its inputs in real time. Here a reader held up by
+                // the host's other work stamps a burst of setpoints late, and they are applied
+                // in one cycle; real-time priority (below the servo loop's default 80) keeps
+                // that rare. Where the OS refuses it the servers run at normal priority.
+                if let Err(e) = drivers::ur::stream::realtime::enter(IO_PRIORITY) {
+                    tracing::debug!(
+                        "emulator: SCHED_FIFO {IO_PRIORITY} refused for the servers ({e})"
+                    );
+                }
+            })
             .enable_all()
             .build()?;
         let started = runtime.spawn(Self::start_servers(cfg, kin, monitor)).await;
