@@ -7,7 +7,7 @@ use serde_json::Value;
 use support::{run, scratch};
 
 #[test]
-#[ignore = "long (2-3 min) and still timing-sensitive on the 2-core VM: it passed in both full-suite runs of 2026-12-24 05:04 and 05:51, but the e2e test of the same demo failed one of them on a servo path deviation whose cause is not found (issue 5); run with --ignored"]
+#[ignore = "long (2.5 min): it passed in the full suite of 2026-12-24 08:46 (2baf771), but CI took 51 of its 60 minutes at the last stop and tests/tests/e2e_demo_parts.rs, which runs the same demo at three seeds, now takes 6.5 of the rest; run with --ignored"]
 fn demo_meets_every_bar_and_writes_its_artifacts() {
     let out = scratch("cli_demo", "out");
     let _ = std::fs::remove_dir_all(&out);

@@ -2,14 +2,15 @@
 //! its TCP interfaces, calibration routine, capture, localization, validation, streamed
 //! execution): the TCP the emulated robot actually reached stays within 1 mm of the program's
 //! path on the true part pose. Three seeds keep the runtime sane (each seed calibrates anew,
-//! 12 views, and runs every part). About 7 minutes on the 2-core machine (test profile,
-//! 2026-12-24: paths 0.06-0.42 mm at seeds 11-13). The paths depend on the servo stream's
-//! timing on the machine (issue 5); on a machine that stalls for milliseconds they grow.
+//! 12 views, and runs every part). About 6.5 minutes on the 2-core machine (test profile,
+//! 2026-12-24 08:46 full suite: passed). Its paths depend on the servo stream's timing: the
+//! emulator's servers have their own runtime at real-time priority and each program is one
+//! stream, because the bursts and gaps those prevent moved the robot off its path by 1-19 mrad
+//! on a loaded host (BENCHMARKS.md, demo section).
 
 use cell::demo::{run, DemoOptions, BAR_PATH_MM};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "still timing-sensitive on the 2-core VM: with the stall fixes (c086b26, 598164c) it passed in the full suite at 598164c and alone at 06:15 (paths 0.08-0.80 mm), but in the full suite at 9d6fd9b the seed-12 box path was 2.25 mm (robot 4.6 mrad off its commanded joint path, localization 0.048 mm); the cause of that deviation is not found yet (issue 5); run with --ignored"]
 async fn every_demo_part_follows_its_true_path_within_a_millimetre() {
     let mut worst: Vec<String> = Vec::new();
     for seed in [11u64, 12, 13] {
