@@ -327,3 +327,56 @@ async fn a_held_up_caller_runtime_does_not_hold_up_the_emulator() {
     ctl.close().await;
     h.shutdown();
 }
+
+/// `StreamOptions::stop` ends a stream mid-trajectory (an operator's abort): the loop reports
+/// how many samples it wrote, and the robot comes to rest where it was stopped, not at the end.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_stopped_by_its_flag_ends_mid_trajectory() {
+    let h = start_emulator(EmuOptions::new(74)).await;
+    let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
+    let q0 = ctl.rtde().latest().data.target_q;
+    let traj = circle(q0, 0.2, 4.0, 0.002);
+    let servo = ctl
+        .servo(ServoParams {
+            time: 0.002,
+            lookahead: 0.03,
+            gain: 1000.0,
+        })
+        .await
+        .expect("servo starts");
+    let flag = Arc::new(AtomicBool::new(false));
+    let opts = StreamOptions {
+        stop: Some(flag.clone()),
+        ..Default::default()
+    };
+    let stopper = async {
+        tokio::time::sleep(Duration::from_millis(1000)).await;
+        flag.store(true, Ordering::Release);
+    };
+    let ((servo, res), ()) = tokio::join!(stream_trajectory(servo, traj.clone(), opts), stopper);
+    let written = match res {
+        Err((drivers::ur::control::ControlError::StreamStopped { written }, _)) => written,
+        other => panic!(
+            "expected a stopped stream, got {:?}",
+            other.map(|r| r.cycles)
+        ),
+    };
+    // 1 s of a 4 s trajectory at 500 Hz, give or take the start-up and the host's timing
+    assert!((300..=700).contains(&written), "{written} samples written");
+    stop_and_wait(&ctl, servo).await;
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    let q = ctl.rtde().latest().data.actual_q;
+    let end = traj.q.last().unwrap();
+    assert!(
+        max_abs_diff(&q, end) > 0.05,
+        "the robot reached the end of the trajectory: {q:?}"
+    );
+    let at_stop = traj.q[written as usize - 1];
+    assert!(
+        max_abs_diff(&q, &at_stop) < 0.05,
+        "the robot is {} rad from where the stream stopped",
+        max_abs_diff(&q, &at_stop)
+    );
+    ctl.close().await;
+    h.shutdown();
+}
