@@ -309,6 +309,17 @@ pub fn monitor(
     let worst = tracking.max(coverage);
     // NaN (no samples to compare) fails too.
     if worst.is_nan() || worst > limit {
+        // which way the paths differ, and whether the recording has a hole, tell a robot that
+        // left its path from a recorder that missed part of it
+        let gap = rec
+            .windows(2)
+            .map(|w| w[1].time - w[0].time)
+            .fold(0.0, f64::max);
+        tracing::warn!(
+            "monitor: actual→commanded {tracking:.5} rad, commanded→actual {coverage:.5} rad, \
+             {} state samples, largest gap between them {gap:.4} s",
+            rec.len()
+        );
         return Err(JobError::Tracking {
             error_rad: worst,
             limit_rad: limit,
