@@ -67,6 +67,15 @@ fn monotone_path_error(from: &[[f64; 6]], to: &[[f64; 6]], window: usize) -> f64
     worst
 }
 
+/// The tests of this file run one at a time: each measures a servo stream's timing, and run
+/// side by side (the test harness's default) their real-time threads and emulators crowd the
+/// 2-core machine until the streams stall (a 10 s stream once ran 12.4 s, 922 cycles missed).
+static ONE_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+async fn one_at_a_time() -> tokio::sync::MutexGuard<'static, ()> {
+    ONE_AT_A_TIME.lock().await
+}
+
 /// Records `(timestamp, actual_q)` of every RTDE state package from `start` to `finish`.
 struct Recorder {
     samples: Arc<Mutex<Vec<Sample>>>,
@@ -119,6 +128,7 @@ async fn stop_and_wait(ctl: &UrControl, servo: ServoStream) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn ten_second_servo_stream_follows_the_commanded_path() {
+    let _serial = one_at_a_time().await;
     let h = start_emulator(EmuOptions::new(71)).await;
     let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
     let q0 = ctl.rtde().latest().data.target_q;
@@ -227,6 +237,7 @@ fn circle(q0: [f64; 6], r: f64, duration: f64, dt: f64) -> JointTrajectory {
 /// to the path instead of cutting straight across to the setpoint written last.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
+    let _serial = one_at_a_time().await;
     let h = start_emulator(EmuOptions::new(72)).await;
     let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
     let q0 = ctl.rtde().latest().data.target_q;
@@ -283,6 +294,7 @@ async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
 /// the robot cuts across the path.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_held_up_caller_runtime_does_not_hold_up_the_emulator() {
+    let _serial = one_at_a_time().await;
     let h = start_emulator(EmuOptions::new(73)).await;
     let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
     let q0 = ctl.rtde().latest().data.target_q;
@@ -332,6 +344,7 @@ async fn a_held_up_caller_runtime_does_not_hold_up_the_emulator() {
 /// how many samples it wrote, and the robot comes to rest where it was stopped, not at the end.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stream_stopped_by_its_flag_ends_mid_trajectory() {
+    let _serial = one_at_a_time().await;
     let h = start_emulator(EmuOptions::new(74)).await;
     let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
     let q0 = ctl.rtde().latest().data.target_q;
