@@ -232,34 +232,26 @@ fn circle(q0: [f64; 6], r: f64, duration: f64, dt: f64) -> JointTrajectory {
     JointTrajectory::new(dt, q).unwrap()
 }
 
-/// The emulator's control thread held up for 150 ms mid-stream (as a loaded host does to it)
-/// runs the cycles it owes with the setpoints each of them would have read, so the robot keeps
-/// to the path instead of cutting straight across to the setpoint written last.
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
-    let _serial = one_at_a_time().await;
-    let h = start_emulator(EmuOptions::new(72)).await;
-    let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
+/// The demo's servo settings: tight tracking (time constant 9 ms).
+const DEMO_SERVO: ServoParams = ServoParams {
+    time: 0.002,
+    lookahead: 0.03,
+    gain: 1000.0,
+};
+
+/// Streams a 4 s circle of radius 0.2 rad in joints 0 and 3 at the demo's servo settings while
+/// `stall` runs (it waits 2 s, then holds something up), and checks that the robot's recorded
+/// path and the commanded one stay within 1 mrad of each other both ways.
+async fn circle_stays_on_its_path_through(
+    ctl: &UrControl,
+    stall: impl std::future::Future<Output = ()>,
+) {
     let q0 = ctl.rtde().latest().data.target_q;
     // peak joint speed r·4π/T = 0.63 rad/s: 150 ms there is an arc of 0.47 rad, whose chord
     // lies 5.5 mrad inside the circle
     let traj = circle(q0, 0.2, 4.0, 0.002);
-
-    let recorder = Recorder::start(&ctl);
-    // the demo's servo settings: tight tracking (time constant 9 ms)
-    let servo = ctl
-        .servo(ServoParams {
-            time: 0.002,
-            lookahead: 0.03,
-            gain: 1000.0,
-        })
-        .await
-        .expect("servo starts");
-    let late_before = h.loop_stats().late_cycles;
-    let stall = async {
-        tokio::time::sleep(Duration::from_millis(2000)).await;
-        h.with_controller(|_| std::thread::sleep(Duration::from_millis(150)));
-    };
+    let recorder = Recorder::start(ctl);
+    let servo = ctl.servo(DEMO_SERVO).await.expect("servo starts");
     let opts = StreamOptions {
         hold_cycles: 100,
         ..Default::default()
@@ -270,12 +262,8 @@ async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
         Err((e, r)) => panic!("stream ended early: {e}; {r:?}"),
     };
     eprintln!("stream report: {report:?}");
-    stop_and_wait(&ctl, servo).await;
+    stop_and_wait(ctl, servo).await;
     let rec = recorder.finish().await;
-    // the stall happened: the control thread ran late
-    tokio::time::sleep(Duration::from_millis(1100)).await;
-    let late = h.loop_stats().late_cycles - late_before;
-    assert!(late >= 50, "only {late} late controller cycles: no stall");
 
     let actual: Vec<[f64; 6]> = rec.iter().map(|r| r.1).collect();
     let e_actual = monotone_path_error(&actual, &traj.q, 250);
@@ -283,6 +271,26 @@ async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
     eprintln!("path error: actual→commanded {e_actual:e} rad, commanded→actual {e_cover:e} rad");
     assert!(e_actual < 1e-3, "robot left the path by {e_actual:e} rad");
     assert!(e_cover < 1e-3, "path not covered: {e_cover:e} rad");
+}
+
+/// The emulator's control thread held up for 150 ms mid-stream (as a loaded host does to it)
+/// runs the cycles it owes with the setpoints each of them would have read, so the robot keeps
+/// to the path instead of cutting straight across to the setpoint written last.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_controller_cycle_keeps_the_robot_on_the_path() {
+    let _serial = one_at_a_time().await;
+    let h = start_emulator(EmuOptions::new(72)).await;
+    let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
+    let late_before = h.loop_stats().late_cycles;
+    let stall = async {
+        tokio::time::sleep(Duration::from_millis(2000)).await;
+        h.with_controller(|_| std::thread::sleep(Duration::from_millis(150)));
+    };
+    circle_stays_on_its_path_through(&ctl, stall).await;
+    // the stall happened: the control thread ran late
+    tokio::time::sleep(Duration::from_millis(1100)).await;
+    let late = h.loop_stats().late_cycles - late_before;
+    assert!(late >= 50, "only {late} late controller cycles: no stall");
     ctl.close().await;
     h.shutdown();
 }
@@ -297,18 +305,6 @@ async fn a_held_up_caller_runtime_does_not_hold_up_the_emulator() {
     let _serial = one_at_a_time().await;
     let h = start_emulator(EmuOptions::new(73)).await;
     let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
-    let q0 = ctl.rtde().latest().data.target_q;
-    let traj = circle(q0, 0.2, 4.0, 0.002);
-
-    let recorder = Recorder::start(&ctl);
-    let servo = ctl
-        .servo(ServoParams {
-            time: 0.002,
-            lookahead: 0.03,
-            gain: 1000.0,
-        })
-        .await
-        .expect("servo starts");
     let stall = async {
         tokio::time::sleep(Duration::from_millis(2000)).await;
         // one blocking task per worker (the test body itself runs on its own thread)
@@ -317,25 +313,7 @@ async fn a_held_up_caller_runtime_does_not_hold_up_the_emulator() {
         a.await.unwrap();
         b.await.unwrap();
     };
-    let opts = StreamOptions {
-        hold_cycles: 100,
-        ..Default::default()
-    };
-    let ((servo, res), ()) = tokio::join!(stream_trajectory(servo, traj.clone(), opts), stall);
-    let report = match res {
-        Ok(r) => r,
-        Err((e, r)) => panic!("stream ended early: {e}; {r:?}"),
-    };
-    eprintln!("stream report: {report:?}");
-    stop_and_wait(&ctl, servo).await;
-    let rec = recorder.finish().await;
-
-    let actual: Vec<[f64; 6]> = rec.iter().map(|r| r.1).collect();
-    let e_actual = monotone_path_error(&actual, &traj.q, 250);
-    let e_cover = monotone_path_error(&traj.q, &actual, 250);
-    eprintln!("path error: actual→commanded {e_actual:e} rad, commanded→actual {e_cover:e} rad");
-    assert!(e_actual < 1e-3, "robot left the path by {e_actual:e} rad");
-    assert!(e_cover < 1e-3, "path not covered: {e_cover:e} rad");
+    circle_stays_on_its_path_through(&ctl, stall).await;
     ctl.close().await;
     h.shutdown();
 }
@@ -349,14 +327,7 @@ async fn a_stream_stopped_by_its_flag_ends_mid_trajectory() {
     let (ctl, _d) = bring_up(&h, control_config(&h, Duration::from_millis(250))).await;
     let q0 = ctl.rtde().latest().data.target_q;
     let traj = circle(q0, 0.2, 4.0, 0.002);
-    let servo = ctl
-        .servo(ServoParams {
-            time: 0.002,
-            lookahead: 0.03,
-            gain: 1000.0,
-        })
-        .await
-        .expect("servo starts");
+    let servo = ctl.servo(DEMO_SERVO).await.expect("servo starts");
     let flag = Arc::new(AtomicBool::new(false));
     let opts = StreamOptions {
         stop: Some(flag.clone()),
