@@ -731,7 +731,7 @@ fn capture_view(
     )
 }
 
-/// Localization and path errors of a finished job against the ground truth.
+/// Records `t_base_part` as the part's located pose and its error against the truth.
 fn set_localization(r: &mut PartResult, t_base_part: &Pose, truth: &Pose) {
     let (m, rad) = pose_error(t_base_part.iso(), truth.iso());
     r.localization_error_mm = Some(m * 1e3);
@@ -751,6 +751,7 @@ fn localization_from_record(data: &Value, truth: &Pose, r: &mut PartResult) {
     }
 }
 
+/// Localization and path errors of a finished job against the ground truth.
 fn evaluate_part(
     cell: &CellDescription,
     o: &JobOutcome,
