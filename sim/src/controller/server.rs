@@ -112,6 +112,17 @@ struct Shared {
     owners: HashMap<String, u64>,
 }
 
+impl Shared {
+    /// Sets the inputs of the oldest waiting package, if any.
+    fn apply_oldest_pending(&mut self) {
+        if let Some((_, fields)) = self.pending.pop_front() {
+            for (f, v) in fields {
+                self.inputs.set(f, v);
+            }
+        }
+    }
+}
+
 /// Cycle timing collected by the control thread.
 #[derive(Clone, Debug, Default)]
 pub struct LoopStats {
@@ -132,7 +143,6 @@ pub struct EmulatorHandle {
     cmd: mpsc::Sender<Cmd>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
-    tasks: Vec<tokio::task::JoinHandle<()>>,
     stats: Arc<Mutex<LoopStats>>,
     /// The servers' own runtime (see [`Emulator::start`]); shut down in the background on stop,
     /// which closes every connection.
@@ -244,15 +254,14 @@ impl Emulator {
         // wait for the first published state
         let mut rx = tick_rx.clone();
         let _ = rx.changed().await;
-        let mut tasks = Vec::new();
         let dashboard_addr = dash.local_addr()?;
         {
             let cmd = cmd_tx.clone();
-            tasks.push(tokio::spawn(async move {
+            tokio::spawn(async move {
                 while let Ok((sock, _)) = dash.accept().await {
                     tokio::spawn(dashboard_conn(sock, cmd.clone()));
                 }
-            }));
+            });
         }
         let mut script_addrs = Vec::new();
         let mut read_only_addrs = Vec::new();
@@ -283,7 +292,7 @@ impl Emulator {
                 tick_rx.clone(),
                 robot_data.clone(),
             );
-            tasks.push(tokio::spawn(async move {
+            tokio::spawn(async move {
                 while let Ok((sock, _)) = l.accept().await {
                     let _ = sock.set_nodelay(true);
                     let c = accepts_script.then(|| cmd.clone());
@@ -296,19 +305,19 @@ impl Emulator {
                         data.clone(),
                     ));
                 }
-            }));
+            });
         }
         let rtde_addr = rtde.local_addr()?;
         {
             let shared = shared.clone();
-            tasks.push(tokio::spawn(async move {
+            tokio::spawn(async move {
                 let mut next_id = 1u64;
                 while let Ok((sock, _)) = rtde.accept().await {
                     let _ = sock.set_nodelay(true);
                     tokio::spawn(rtde_conn(sock, next_id, shared.clone(), tick_rx.clone()));
                     next_id += 1;
                 }
-            }));
+            });
         }
         Ok(EmulatorHandle {
             dashboard_addr,
@@ -319,7 +328,6 @@ impl Emulator {
             cmd: cmd_tx,
             stop,
             thread: Some(thread),
-            tasks,
             stats,
             runtime: None,
         })
@@ -378,9 +386,6 @@ impl EmulatorHandle {
 
     fn stop_all(&mut self) {
         self.stop.store(true, Ordering::SeqCst);
-        for t in self.tasks.drain(..) {
-            t.abort();
-        }
         if let Some(t) = self.thread.take() {
             let _ = t.join();
         }
@@ -437,11 +442,7 @@ fn control_loop(
             let next_start = start + period * n.wrapping_add(1);
             let s = &mut *s;
             while s.pending.front().is_some_and(|(t, _)| *t < next_start) {
-                if let Some((_, fields)) = s.pending.pop_front() {
-                    for (f, v) in fields {
-                        s.inputs.set(f, v);
-                    }
-                }
+                s.apply_oldest_pending();
             }
             s.inputs.apply(&mut c.st);
         }
@@ -776,11 +777,7 @@ async fn rtde_conn(
                                 if let Ok(mut s) = shared.lock() {
                                     let s = &mut *s;
                                     if s.pending.len() >= PENDING_MAX {
-                                        if let Some((_, old)) = s.pending.pop_front() {
-                                            for (f, v) in old {
-                                                s.inputs.set(f, v);
-                                            }
-                                        }
+                                        s.apply_oldest_pending();
                                     }
                                     let set = fields.iter().map(|(f, _)| *f).zip(vals).collect();
                                     s.pending.push_back((arrived, set));
