@@ -212,13 +212,22 @@ fn main() {
     // target inside): a new KD-tree, the neighbour graph and the rows the walks reach, the
     // registration. Five, each on a fresh copy of the target; the median.
     let mut scratch = Vec::new();
+    let (mut split_tree, mut split_graph, mut split_reg) = (Vec::new(), Vec::new(), Vec::new());
     for init in inits.iter().take(5) {
         let t0 = Instant::now();
         let fresh = scene.target.rebuilt();
+        let t1 = Instant::now();
+        let _ = fresh.neighbour_graph();
+        let t2 = Instant::now();
         let _ = register(&vis_model, &fresh, init, &layers, &conv, None).unwrap();
-        scratch.push(t0.elapsed().as_secs_f64());
+        let t3 = Instant::now();
+        scratch.push((t3 - t0).as_secs_f64());
+        split_tree.push((t1 - t0).as_secs_f64());
+        split_graph.push((t2 - t1).as_secs_f64());
+        split_reg.push((t3 - t2).as_secs_f64());
     }
     let scratch_ms = median(scratch) * 1e3;
+    let split = [split_tree, split_graph, split_reg].map(|v| median(v) * 1e3);
     // Below, the graph is built once for the scene (as in the pipeline: every layer and start
     // shares it) and timed apart; the per-registration figure then leaves the target's setup
     // out, and Open3D's (its KD-tree, about 2.5 ms) in.
@@ -248,6 +257,10 @@ fn main() {
     println!("p2plane_refine: neighbour graph of the target built once in {graph_ms:.2} ms");
     println!(
         "p2plane_refine_from_scratch: median {scratch_ms:.2} ms per registration (KD-tree, graph and rows included)"
+    );
+    println!(
+        "p2plane_refine_from_scratch: of which KD-tree {:.2} ms, graph {:.2} ms, registration with its rows {:.2} ms (medians)",
+        split[0], split[1], split[2]
     );
     println!("wrote {}", data.display());
 }

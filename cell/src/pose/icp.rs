@@ -557,12 +557,12 @@ fn step(
                 .map(|c| v3(&model.points[c.src as usize]))
                 .sum::<Vector3<f64>>();
             let centroid = (t * Point3::from(model_sum / corr.len() as f64)).coords;
+            // Summed per chunk in a plain loop (see `point_to_plane_pass`).
             let (h, g) = corr
-                .par_iter()
-                .with_min_len(256)
-                .fold(
-                    || (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros()),
-                    |(mut h, mut g), c| {
+                .par_chunks(CHUNK)
+                .map(|chunk| {
+                    let (mut h, mut g) = (Matrix6::<f64>::zeros(), Vector6::<f64>::zeros());
+                    for c in chunk {
                         let p = &moved(c);
                         let q = v3(&target.points[c.tgt as usize]);
                         let n = v3(&tn[c.tgt as usize]);
@@ -585,21 +585,24 @@ fn step(
                             h += jt_m * j * w;
                             g += jt_m * r * w;
                         }
-                        (h, g)
-                    },
-                )
+                    }
+                    (h, g)
+                })
                 .reduce(
                     || (Matrix6::zeros(), Vector6::zeros()),
                     |a, b| (a.0 + b.0, a.1 + b.1),
                 );
-            solve_about(&h, &g, &centroid)
+            solve_about(&mirror_upper(&h), &g, &centroid)
         }
     }
 }
 
 /// Adds one correspondence's point-to-plane row (model point moved to `p`, target point `q`
 /// with normal `n`, `a` = p minus the linearisation point) to the normal equations, with the
-/// kernel's weight, and its point-to-point term when `point_weight` > 0.
+/// kernel's weight, and its point-to-point term when `point_weight` > 0. Only the upper
+/// triangle of `h` is updated: the 21 products of the symmetric rank-one term written out
+/// (nalgebra's `ger` forms all 36, and this sum is a fifth of a registration's work); the
+/// caller mirrors it with [`mirror_upper`] once the sum is complete.
 #[allow(clippy::too_many_arguments)]
 #[inline]
 fn add_point_to_plane(
@@ -622,8 +625,15 @@ fn add_point_to_plane(
         n.y,
         n.z,
     );
-    h.ger(w, &j, &j, 1.0);
-    g.axpy(w * r, &j, 1.0);
+    let wj = j * w;
+    let hs = h.as_mut_slice();
+    for col in 0..6 {
+        for row in 0..=col {
+            // Column-major storage: element (row, col).
+            hs[col * 6 + row] += wj[row] * j[col];
+        }
+    }
+    g.axpy(r, &wj, 1.0);
     if point_weight > 0.0 {
         // e(ξ) = p − q + ω×a + v: ∂e/∂ω = −[a]×, ∂e/∂v = I.
         let e = p - q;
@@ -635,6 +645,17 @@ fn add_point_to_plane(
         *h += jp.transpose() * jp * wp;
         *g += jp.transpose() * e * wp;
     }
+}
+
+/// `h` with its lower triangle copied from its upper one.
+fn mirror_upper(h: &Matrix6<f64>) -> Matrix6<f64> {
+    let mut full = *h;
+    for c in 0..6 {
+        for r in c + 1..6 {
+            full[(r, c)] = h[(c, r)];
+        }
+    }
+    full
 }
 
 /// The Gauss-Newton update for normal equations `H ξ = −g` in ξ = (ω, v), linearised about
@@ -656,6 +677,9 @@ fn solve_about(
     let tr = centroid - r * centroid + v;
     Some(Isometry3::from_parts(Translation3::from(tr), r))
 }
+
+/// Source points per task of a parallel pass over them.
+const CHUNK: usize = 256;
 
 /// Point-to-plane normal equations summed in the same pass as the correspondences.
 struct PlaneSums {
@@ -715,33 +739,37 @@ fn point_to_plane_pass(
     let tr = t.translation.vector;
     let reference = rot * reference_model + tr;
     let graph = target.neighbour_graph();
+    // Summed per chunk in a plain loop, not with rayon's `fold`: its accumulator (47 f64) is
+    // moved in and out of the closure at every point, which took a sixth of the pass.
     let sums = source
-        .par_iter()
-        .zip(known.par_iter_mut())
-        .with_min_len(256)
-        .fold(PlaneSums::zero, |mut s, (&i, known)| {
-            let m = v3(&model.points[i]);
-            let p = rot * m + tr;
-            let q32 = [p.x as f32, p.y as f32, p.z as f32];
-            let Some((j, d2)) =
-                graph.nearest_within(&target.points, &target.tree, &q32, max, known)
-            else {
-                return s;
-            };
-            let j = j as usize;
-            if d2 > max2 {
-                return s;
+        .par_chunks(CHUNK)
+        .zip(known.par_chunks_mut(CHUNK))
+        .map(|(chunk, known)| {
+            let mut s = PlaneSums::zero();
+            for (&i, known) in chunk.iter().zip(known) {
+                let m = v3(&model.points[i]);
+                let p = rot * m + tr;
+                let q32 = [p.x as f32, p.y as f32, p.z as f32];
+                let Some((j, d2)) =
+                    graph.nearest_within(&target.points, &target.tree, &q32, max, known)
+                else {
+                    continue;
+                };
+                let j = j as usize;
+                if d2 > max2 {
+                    continue;
+                }
+                let n = v3(&normals[j]);
+                if check_normals && (rot * v3(&model.normals[i])).dot(&n) < cos_min {
+                    continue;
+                }
+                let q = v3(&target.points[j]);
+                let a = p - reference;
+                add_point_to_plane(&mut s.h, &mut s.g, &p, &q, &n, &a, kernel, point_weight);
+                s.model_sum += m;
+                s.d2_sum += d2 as f64;
+                s.count += 1;
             }
-            let n = v3(&normals[j]);
-            if check_normals && (rot * v3(&model.normals[i])).dot(&n) < cos_min {
-                return s;
-            }
-            let q = v3(&target.points[j]);
-            let a = p - reference;
-            add_point_to_plane(&mut s.h, &mut s.g, &p, &q, &n, &a, kernel, point_weight);
-            s.model_sum += m;
-            s.d2_sum += d2 as f64;
-            s.count += 1;
             s
         })
         .reduce(PlaneSums::zero, PlaneSums::add);
@@ -756,7 +784,7 @@ fn point_to_plane_pass(
     let mut m6 = Matrix6::<f64>::identity();
     m6.fixed_view_mut::<3, 3>(3, 0)
         .copy_from(&skew(&(centroid - reference)));
-    let h = m6.transpose() * sums.h * m6;
+    let h = m6.transpose() * mirror_upper(&sums.h) * m6;
     let g = m6.transpose() * sums.g;
     (solve_about(&h, &g, &centroid), sums.count, rmse)
 }
