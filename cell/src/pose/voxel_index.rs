@@ -114,6 +114,15 @@ impl VoxelIndex {
         [0, 1, 2].map(|a| self.origin[a] + (k[a] as f32 + 0.5) * self.cell)
     }
 
+    /// The cells that hold at least one point, in cell order.
+    pub fn full_cells(&self) -> impl Iterator<Item = usize> + '_ {
+        self.start
+            .windows(2)
+            .enumerate()
+            .filter(|(_, w)| w[0] < w[1])
+            .map(|(c, _)| c)
+    }
+
     /// Indices of the points in cell `c`.
     pub fn cell_points(&self, c: usize) -> &[u32] {
         &self.index[self.start[c] as usize..self.start[c + 1] as usize]

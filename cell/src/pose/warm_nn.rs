@@ -7,17 +7,18 @@
 //! module can, in two ways, both exact:
 //!
 //! - **Kept proof.** Every search also gives a lower bound `rest` on the distance from the
-//!   query to every target point other than the nearest. When the query has since moved by
-//!   `m`, every other point is still at least `rest − m` away (triangle inequality), so if the
-//!   old nearest point is no farther than that it is still the nearest, found with two distance
-//!   evaluations. When `rest − m` exceeds the caller's maximum distance, no point is within it.
+//!   query to every target point other than the nearest (and, after a grid search, the few
+//!   next nearest, kept with it). When the query has since moved by `m`, every other point is
+//!   still at least `rest − m` away (triangle inequality), so if the nearest of the kept points
+//!   is no farther than that it is the nearest, found with a few distance evaluations. When
+//!   `rest − m` exceeds the caller's maximum distance, no point is within it.
 //! - **Walk.** Otherwise the search walks a graph of each target point's `K` nearest neighbours
 //!   from the old nearest to whichever neighbour is closer to the query until none is, then
 //!   *certifies* the result: if the best point `b` is at distance `d` from the query and `b`'s
 //!   K-th neighbour is at distance `R ≥ 2d`, the ball of radius `d` around the query lies inside
 //!   the ball of radius `R` around `b`, whose points were all examined, so `b` is the nearest.
 //!   A walk that cannot be certified goes to a grid search ([`VoxelIndex`]), bounded by the
-//!   walk's distance (and the caller's maximum) plus a margin, so that the two nearest it
+//!   walk's distance (and the caller's maximum) plus a margin, so that the nearest points it
 //!   returns give a proof that lasts. A first search, with no previous neighbour, walks from the
 //!   point that stands for the query's cell in the same grid.
 //!
@@ -26,6 +27,7 @@
 
 use super::kdtree::KdTree3;
 use super::voxel_index::VoxelIndex;
+use rayon::prelude::*;
 use std::sync::OnceLock;
 
 /// Neighbours per target point: enough that on a surface sampled at spacing s the certified
@@ -41,74 +43,59 @@ type Row = ([u32; K], f32);
 /// near the model's surface, often half of them or fewer.
 pub struct NeighbourGraph {
     rows: Vec<OnceLock<Row>>,
-    /// The target points binned for the rows' searches: cells of `radius`.
+    /// The target points binned in cells of `radius`: for the rows' searches, the searches a
+    /// walk cannot certify, and the walks' starts ([`Self::seeds`]).
     grid: VoxelIndex,
     /// A radius that holds the `K + 1` nearest of most points ([`knn_radius`]).
     radius: f32,
     /// Added to the radius of a grid search so that the proof it gives survives the query's
     /// next small moves: a quarter of the median reach (about half the sample spacing).
     margin: f32,
-    /// Where a first search (no previous neighbour) starts its walk.
-    seeds: SeedGrid,
+    /// Where a first search (no previous neighbour) starts its walk: per cell of `grid`, the
+    /// point nearest the cell's centre, or for an empty cell next to a full one that one's
+    /// (`u32::MAX` for the other empty cells). A start within a few graph steps of any query
+    /// near the surface, so that a first search is usually a certified walk.
+    seeds: Vec<u32>,
 }
 
-/// A coarse grid over the target points holding, per cell, the point nearest the cell's centre
-/// (`u32::MAX` for an empty cell that has no full neighbour): a walk start within a few graph
-/// steps of any query near the surface, so that a first search is usually a certified walk.
-/// The same grid answers the searches a walk cannot certify.
-struct SeedGrid {
-    grid: VoxelIndex,
-    seed: Vec<u32>,
-}
-
-impl SeedGrid {
-    fn new(points: &[[f32; 3]], cell: f32) -> Self {
-        let grid = VoxelIndex::new(points, cell);
-        let full: Vec<u32> = (0..grid.cell_count())
-            .map(|c| {
-                let centre = grid.centre(c);
-                grid.cell_points(c)
-                    .iter()
-                    .copied()
-                    .min_by(|&i, &j| {
-                        dist2(&points[i as usize], &centre)
-                            .total_cmp(&dist2(&points[j as usize], &centre))
-                    })
-                    .unwrap_or(u32::MAX)
+/// The walk start of every cell of `grid` (see [`NeighbourGraph::seeds`]). Only the full cells
+/// and their neighbours are visited: most cells of a capture's bounding box are empty.
+fn seeds(points: &[[f32; 3]], grid: &VoxelIndex) -> Vec<u32> {
+    let mut seed = vec![u32::MAX; grid.cell_count()];
+    let full: Vec<usize> = grid.full_cells().collect();
+    for &c in &full {
+        let centre = grid.centre(c);
+        seed[c] = grid
+            .cell_points(c)
+            .iter()
+            .copied()
+            .min_by(|&i, &j| {
+                dist2(&points[i as usize], &centre).total_cmp(&dist2(&points[j as usize], &centre))
             })
-            .collect();
-        // Queries lie off the surface too (a start a few millimetres out): an empty cell next
-        // to a full one takes the seed of its first full neighbour in cell order. Visiting the
-        // full cells' neighbourhoods (not every empty cell's) keeps this linear in the points.
-        let mut seed = full.clone();
-        let [nx, ny, nz] = grid.dims();
-        for (c, &s) in full.iter().enumerate() {
-            if s == u32::MAX {
-                continue;
-            }
-            let (x, y, z) = (c % nx, (c / nx) % ny, c / (nx * ny));
-            for dz in z.saturating_sub(1)..(z + 2).min(nz) {
-                for dy in y.saturating_sub(1)..(y + 2).min(ny) {
-                    for dx in x.saturating_sub(1)..(x + 2).min(nx) {
-                        let n = (dz * ny + dy) * nx + dx;
-                        if seed[n] == u32::MAX {
-                            seed[n] = s;
-                        }
+            .unwrap_or(u32::MAX);
+    }
+    // Queries lie off the surface too (a start a few millimetres out): an empty cell next to a
+    // full one takes the seed of its first full neighbour in cell order.
+    let [nx, ny, nz] = grid.dims();
+    for &c in &full {
+        let s = seed[c];
+        let (x, y, z) = (c % nx, (c / nx) % ny, c / (nx * ny));
+        for dz in z.saturating_sub(1)..(z + 2).min(nz) {
+            for dy in y.saturating_sub(1)..(y + 2).min(ny) {
+                for dx in x.saturating_sub(1)..(x + 2).min(nx) {
+                    let n = (dz * ny + dy) * nx + dx;
+                    if seed[n] == u32::MAX {
+                        seed[n] = s;
                     }
                 }
             }
         }
-        SeedGrid { grid, seed }
     }
-
-    fn seed(&self, q: &[f32; 3]) -> Option<u32> {
-        if self.seed.is_empty() {
-            return None;
-        }
-        let s = self.seed[self.grid.cell_of(q)];
-        (s != u32::MAX).then_some(s)
-    }
+    seed
 }
+
+/// Points besides the nearest that a grid search keeps for the next ones ([`Known`]).
+const KEPT: usize = 4;
 
 /// What the last search for one source point proved, kept between ICP iterations.
 #[derive(Clone, Copy, Debug)]
@@ -117,7 +104,13 @@ pub struct Known {
     q: [f32; 3],
     /// Its nearest target point (`u32::MAX`: no search yet).
     nearest: u32,
-    /// A lower bound on the distance from `q` to every target point other than `nearest`.
+    /// The next nearest after it, when a grid search found them (`u32::MAX` marks the end): a
+    /// query a few millimetres off the surface has several points at almost its nearest's
+    /// distance, so a proof about the nearest alone fails at its first move, while one about
+    /// these together lasts (the next search evaluates them all).
+    kept: [u32; KEPT],
+    /// A lower bound on the distance from `q` to every target point other than `nearest` and
+    /// `kept`.
     rest: f32,
 }
 
@@ -126,6 +119,7 @@ impl Known {
     pub const NOTHING: Known = Known {
         q: [0.0; 3],
         nearest: u32::MAX,
+        kept: [u32::MAX; KEPT],
         rest: f32::NEG_INFINITY,
     };
 }
@@ -138,10 +132,10 @@ fn knn_radius(points: &[[f32; 3]], tree: &KdTree3) -> (f32, f32) {
         return (0.0, 0.0);
     }
     let step = (points.len() / 256).max(1);
-    let mut far: Vec<f32> = points
-        .iter()
+    let mut far: Vec<f32> = (0..points.len())
+        .into_par_iter()
         .step_by(step)
-        .filter_map(|p| tree.knn(p, K + 1).last().map(|r| r.1.sqrt()))
+        .filter_map(|i| tree.knn(&points[i], K + 1).last().map(|r| r.1.sqrt()))
         .collect();
     if far.is_empty() {
         return (0.0, 0.0);
@@ -167,42 +161,61 @@ impl NeighbourGraph {
     /// Built in full with kiddo's `nearest_n` for every point, this graph took 16-25 ms for
     /// the 12 000 points of the refinement bench's target on the 2-core machine, as long as
     /// two of its registrations; Open3D builds its KD-tree (2.5 ms) inside every registration,
-    /// so that build decided the ratio for a registration from scratch.
+    /// so that build decided the ratio for a registration from scratch. Now the build is the
+    /// grid and the seeds (1.5-2.5 ms there) and the rows cost about 4 ms of the first
+    /// registration.
     pub fn new(points: &[[f32; 3]], tree: &KdTree3) -> Self {
         let (radius, median_reach) = knn_radius(points, tree);
-        let margin = 0.25 * median_reach;
+        // With no radius (fewer than K + 1 points) any positive edge does: the grid is tiny.
+        let grid = VoxelIndex::new(points, if radius > 0.0 { radius } else { 1.0 });
         NeighbourGraph {
             rows: (0..points.len()).map(|_| OnceLock::new()).collect(),
-            grid: VoxelIndex::new(points, radius),
+            seeds: seeds(points, &grid),
+            grid,
             radius,
-            margin,
-            // Cells of about twice the reach: a seed is a few walk steps from the query. With
-            // no reach (fewer than K + 1 points) any positive edge does: the grid is tiny.
-            seeds: SeedGrid::new(points, if margin > 0.0 { 8.0 * margin } else { 1.0 }),
+            margin: 0.25 * median_reach,
         }
     }
 
+    /// Where a first search for `q` starts its walk, if its cell has a seed.
+    fn seed(&self, q: &[f32; 3]) -> Option<u32> {
+        if self.seeds.is_empty() {
+            return None;
+        }
+        let s = self.seeds[self.grid.cell_of(q)];
+        (s != u32::MAX).then_some(s)
+    }
+
     /// Point `i`'s row, found on first use: its `K + 1` nearest (itself among them) from a
-    /// grid scan within `radius`, exact because every point within the radius is examined; a
+    /// grid scan within `radius`, exact because every point within the radius is examined. A
     /// point with fewer there (about 4 % of a sampled surface's, at its edges) scans again
-    /// with the radius doubled until it has them or the radius spans the grid.
+    /// with the radius doubled; one still short after that is a stray or a point of a sparse
+    /// patch, up to tens of radii from the rest (1 % of the refinement bench's scene), and
+    /// asks the KD-tree, whose cost does not grow with the distance as a grid scan's does
+    /// (scanning out to those distances made all the rows of that scene take 16.5 ms, one
+    /// thread, instead of 10.7).
     #[inline]
-    fn row(&self, i: u32, points: &[[f32; 3]]) -> &Row {
+    fn row(&self, i: u32, points: &[[f32; 3]], tree: &KdTree3) -> &Row {
         self.rows[i as usize].get_or_init(|| {
             let p = &points[i as usize];
             let mut row = [i; K];
             let mut near = [(u32::MAX, 0.0f32); K + 1];
-            let mut radius = self.radius;
-            let count = loop {
-                if radius.is_nan() || radius <= 0.0 || points.len() <= K {
-                    break 0;
+            let mut count = 0;
+            if self.radius > 0.0 && points.len() > K {
+                for radius in [self.radius, 2.0 * self.radius] {
+                    count = self.grid.nearest_n_within(p, radius, &mut near);
+                    if count == K + 1 {
+                        break;
+                    }
                 }
-                let n = self.grid.nearest_n_within(p, radius, &mut near);
-                if n == K + 1 || radius > self.grid.span() {
-                    break n;
+                if count < K + 1 {
+                    let found = tree.knn(p, K + 1);
+                    count = found.len();
+                    for (slot, &(j, d2)) in near.iter_mut().zip(&found) {
+                        *slot = (j as u32, d2);
+                    }
                 }
-                radius *= 2.0;
-            };
+            }
             if count < K + 1 {
                 return (row, 0.0);
             }
@@ -232,7 +245,7 @@ impl NeighbourGraph {
     ) -> Option<(u32, f32)> {
         let max2 = max * max;
         if known.nearest == u32::MAX {
-            if let Some(seed) = self.seeds.seed(q) {
+            if let Some(seed) = self.seed(q) {
                 // Walk from the point that stands for the query's cell, as from a previous
                 // neighbour whose proof no longer holds.
                 known.nearest = seed;
@@ -245,27 +258,37 @@ impl NeighbourGraph {
             *known = Known {
                 q: *q,
                 nearest: j as u32,
+                kept: [u32::MAX; KEPT],
                 rest: found.get(1).map_or(f32::INFINITY, |r| r.1.sqrt()),
             };
             return (d2 <= max2).then_some((j as u32, d2));
         }
-        // What the kept proof still says after the query moved. The slack covers f32 rounding
-        // of the distances (a few ulps of the coordinates).
+        // What the kept proof still says after the query moved: every point but the nearest
+        // and the kept ones is at least `rest` away, so the nearest of those, if no farther,
+        // is the nearest of all. The slack covers f32 rounding of the distances (a few ulps of
+        // the coordinates).
         let slack = 8.0 * f32::EPSILON * (q[0].abs() + q[1].abs() + q[2].abs() + known.rest);
         let rest = known.rest - dist2(q, &known.q).sqrt() - slack;
-        let near2 = dist2(q, &points[known.nearest as usize]);
-        if rest >= 0.0 && near2 <= rest * rest {
-            return (near2 <= max2).then_some((known.nearest, near2));
+        let (mut best, mut best2) = (known.nearest, dist2(q, &points[known.nearest as usize]));
+        for &k in known.kept.iter().take_while(|&&k| k != u32::MAX) {
+            let d2 = dist2(q, &points[k as usize]);
+            if d2 < best2 {
+                (best, best2) = (k, d2);
+            }
+        }
+        if rest >= 0.0 && best2 <= rest * rest {
+            return (best2 <= max2).then_some((best, best2));
         }
         if rest > max {
-            // Every point but `nearest` is beyond `max`, and `nearest` is beyond `rest`.
+            // Every other point is beyond `rest`, and these are too.
             return None;
         }
-        let bound2 = match self.nearest_from(points, q, known.nearest) {
+        let bound2 = match self.nearest_from(points, tree, q, best) {
             Ok((j, d2, rest)) => {
                 *known = Known {
                     q: *q,
                     nearest: j,
+                    kept: [u32::MAX; KEPT],
                     rest,
                 };
                 return (d2 <= max2).then_some((j, d2));
@@ -278,12 +301,26 @@ impl NeighbourGraph {
         // The walk's best bounds the nearest; beyond `max` none would be accepted. A hair of
         // margin in case the search rounds that point's distance up, and `margin` for the proof.
         let radius = (bound2.sqrt() * (1.0 + 1e-5)).min(max) + self.margin;
-        let (first, second) = self.seeds.grid.nearest_two_within(q, radius);
+        let mut near = [(u32::MAX, 0.0f32); KEPT + 2];
+        let n = self.grid.nearest_n_within(q, radius, &mut near);
         known.q = *q;
-        known.rest = second.map_or(radius, |r| r.1.sqrt());
-        let (j, d2) = first?;
-        known.nearest = j;
-        (d2 <= max2).then_some((j, d2))
+        known.kept = [u32::MAX; KEPT];
+        // Every point not found is beyond the radius; with all the slots filled, beyond the
+        // last one found, which is not kept.
+        known.rest = if n == KEPT + 2 {
+            near[KEPT + 1].1.sqrt()
+        } else {
+            radius
+        };
+        if n == 0 {
+            return None;
+        }
+        known.nearest = near[0].0;
+        for (slot, r) in known.kept.iter_mut().zip(&near[1..n.min(KEPT + 1)]) {
+            *slot = r.0;
+        }
+        let d2 = near[0].1;
+        (d2 <= max2).then_some((near[0].0, d2))
     }
 
     /// The nearest of `points` (the graph's target points) to `q`, walking from `start`:
@@ -295,6 +332,7 @@ impl NeighbourGraph {
     fn nearest_from(
         &self,
         points: &[[f32; 3]],
+        tree: &KdTree3,
         q: &[f32; 3],
         start: u32,
     ) -> Result<(u32, f32, f32), (u32, f32)> {
@@ -308,7 +346,7 @@ impl NeighbourGraph {
             // The nearest of the neighbours examined from `best` (all of them when the walk
             // ends here): with `best`'s reach, a bound on every other point's distance.
             let mut second_d2 = f32::INFINITY;
-            let (neighbours, reach2) = self.row(best, points);
+            let (neighbours, reach2) = self.row(best, points, tree);
             for &j in neighbours {
                 let d = d2(j);
                 second_d2 = second_d2.min(d);
@@ -376,7 +414,7 @@ mod tests {
                 tree.nearest(&p).unwrap().0 as u32
             };
             let (_, exact_d2) = tree.nearest(&q).unwrap();
-            match graph.nearest_from(&points, &q, start) {
+            match graph.nearest_from(&points, &tree, &q, start) {
                 Ok((j, d2, rest)) => {
                     icp_like_certified += usize::from(near && !random_start);
                     assert_eq!(
@@ -407,6 +445,44 @@ mod tests {
             "certified {icp_like_certified} of {icp_like} ICP-like queries"
         );
         assert!(refused > 0, "far queries must sometimes go to the tree");
+    }
+
+    #[test]
+    fn every_row_holds_the_exact_nearest_strays_and_edges_included() {
+        // A surface with strays a few centimetres off it (as a capture's flying pixels are):
+        // a stray's row comes from the KD-tree, an edge point's from a wider scan, the rest
+        // from one scan; each must hold the point's K nearest others and their farthest.
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let (mut points, _, _) = wavy(&mut rng);
+        for k in 0..20 {
+            let far = 0.02 + 0.004 * k as f32;
+            points.push([
+                rng.random_range(0.0..0.12),
+                rng.random_range(0.0..0.12),
+                far,
+            ]);
+        }
+        let tree = KdTree3::new(&points);
+        let graph = NeighbourGraph::new(&points, &tree);
+        for i in 0..points.len() {
+            let (row, reach2) = graph.row(i as u32, &points, &tree);
+            let mut exact: Vec<f32> = (0..points.len())
+                .filter(|&j| j != i)
+                .map(|j| dist2(&points[i], &points[j]))
+                .collect();
+            exact.sort_by(f32::total_cmp);
+            let mut got: Vec<f32> = row
+                .iter()
+                .map(|&j| dist2(&points[i], &points[j as usize]))
+                .collect();
+            got.sort_by(f32::total_cmp);
+            assert!(
+                row.iter().all(|&j| j as usize != i),
+                "point {i} is its own neighbour"
+            );
+            assert_eq!(got, exact[..K], "point {i}");
+            assert_eq!(*reach2, exact[K - 1], "point {i}");
+        }
     }
 
     #[test]
