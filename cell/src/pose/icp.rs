@@ -650,11 +650,7 @@ fn add_point_to_plane(
 /// `h` with its lower triangle copied from its upper one.
 fn mirror_upper(h: &Matrix6<f64>) -> Matrix6<f64> {
     let mut full = *h;
-    for c in 0..6 {
-        for r in c + 1..6 {
-            full[(r, c)] = h[(c, r)];
-        }
-    }
+    full.fill_lower_triangle_with_upper_triangle();
     full
 }
 

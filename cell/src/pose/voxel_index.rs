@@ -1,7 +1,7 @@
 //! A uniform grid over a point set, for the nearest points within a small radius.
 //!
 //! Written here rather than taken from a crate because of one measured case: the ICP searches
-//! that the neighbour graph cannot answer ([`super::warm_nn`]) ask for the two nearest scene
+//! that the neighbour graph cannot answer ([`super::warm_nn`]) ask for the few nearest scene
 //! points within about a centimetre of a query a few millimetres off a sampled surface. kiddo's
 //! bounded query took 1.3-1.6 µs for that on the 2-core machine (and nabo 1.0-1.3 µs, tried),
 //! because the ball crosses several of its 32-point leaves. Here the points are stored in cell
@@ -78,13 +78,6 @@ impl VoxelIndex {
         }
         grid.start = start;
         grid
-    }
-
-    /// The length of the grid's diagonal (m): a search of this radius from any point of the
-    /// grid covers every point.
-    pub fn span(&self) -> f32 {
-        let [x, y, z] = self.dims.map(|d| d as f32 * self.cell);
-        (x * x + y * y + z * z).sqrt()
     }
 
     pub fn cell_count(&self) -> usize {
@@ -165,26 +158,6 @@ impl VoxelIndex {
         }
     }
 
-    /// The nearest and second-nearest points within `radius` (not squared) of `q`, each as
-    /// (index, squared distance); `None` where there are fewer.
-    pub fn nearest_two_within(&self, q: &[f32; 3], radius: f32) -> (Option<Found>, Option<Found>) {
-        let mut best = (u32::MAX, f32::INFINITY);
-        let mut second = (u32::MAX, f32::INFINITY);
-        let r2 = radius * radius;
-        self.scan(q, radius, |i, d2| {
-            if d2 < second.1 {
-                if d2 < best.1 {
-                    second = best;
-                    best = (i, d2);
-                } else {
-                    second = (i, d2);
-                }
-            }
-        });
-        let keep = |(i, d2): (u32, f32)| (i != u32::MAX && d2 <= r2).then_some((i, d2));
-        (keep(best), keep(second))
-    }
-
     /// The `N` nearest points within `radius` (not squared) of `q`, nearest first, written to
     /// the front of `out`; returns how many were found (at most `N`). Among equally distant
     /// points the choice is arbitrary.
@@ -219,7 +192,7 @@ mod tests {
     use rand::{Rng, SeedableRng};
 
     #[test]
-    fn the_two_nearest_within_a_radius_match_brute_force() {
+    fn the_nearest_within_a_radius_match_brute_force() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
         // A jittered sampled surface, some stray points, and queries on, off and outside it.
         let mut points = Vec::new();
@@ -250,9 +223,12 @@ mod tests {
                 .filter(|r| r.1 <= radius * radius)
                 .collect();
             brute.sort_by(|a, b| a.1.total_cmp(&b.1));
-            let (first, second) = grid.nearest_two_within(&q, radius);
-            assert_eq!(first.map(|r| r.1), brute.first().map(|r| r.1), "query {n}");
-            assert_eq!(second.map(|r| r.1), brute.get(1).map(|r| r.1), "query {n}");
+            // As the walks' fallback asks: the nearest and the five after it.
+            let mut out = [(u32::MAX, 0.0f32); 6];
+            let found = grid.nearest_n_within(&q, radius, &mut out);
+            let got: Vec<f32> = out[..found].iter().map(|r| r.1).collect();
+            let want: Vec<f32> = brute.iter().take(6).map(|r| r.1).collect();
+            assert_eq!(got, want, "query {n}");
         }
         // The 13 nearest within a radius, against the same brute force.
         for n in 0..1000 {
@@ -280,9 +256,10 @@ mod tests {
             .map(|c| grid.cell_points(c).len())
             .sum();
         assert_eq!(total, points.len());
+        let mut out = [(u32::MAX, 0.0f32); 2];
         assert_eq!(
-            VoxelIndex::new(&[], 0.01).nearest_two_within(&[0.0; 3], 1.0),
-            (None, None)
+            VoxelIndex::new(&[], 0.01).nearest_n_within(&[0.0; 3], 1.0, &mut out),
+            0
         );
     }
 }
