@@ -201,6 +201,15 @@ async fn a_valid_program_streams_and_a_colliding_one_is_never_sent() {
         ex.tracking_error_rad < 2e-3 && ex.coverage_error_rad < 2e-3,
         "{ex:?}"
     );
+    // streamed at no more than the job limits' joint speed
+    let cap = f.rt.limits.max_stream_joint_speed;
+    let fastest = o
+        .prepared
+        .trajectory
+        .windows(2)
+        .map(|w| max_diff(&w[0], &w[1]) / o.prepared.dt)
+        .fold(0.0, f64::max);
+    assert!(fastest <= cap * 1.01, "{fastest} rad/s, cap {cap}");
     // the robot ended where the program ends, at rest
     let end = f.sim.emulator().state().actual_q;
     assert!(

@@ -845,7 +845,8 @@ async fn stages<P: FnMut(&Progress)>(
     }))?;
 
     run.start(Stage::Validate)?;
-    let limits = JointLimits::from_robot(scene.model.robot(), &arm.chain.joints, rt.limits.amax);
+    let limits = JointLimits::from_robot(scene.model.robot(), &arm.chain.joints, rt.limits.amax)
+        .with_max_velocity(rt.limits.max_stream_joint_speed);
     let options = CheckOptions {
         plan: plan_options,
         validate: ValidateOptions {

@@ -119,6 +119,15 @@ pub struct JobLimits {
     /// (acceleration-limited), so the stiffness asks nothing unreasonable of the arm.
     pub servo_lookahead: f64,
     pub servo_gain: f64,
+    /// Joint speed (rad/s) a streamed program is timed at, at most (the robot description's
+    /// limits apply below it). When the PC misses servo cycles (a stalled host), `servoj`
+    /// holds the last setpoint and the arm brakes toward it, each joint at its own
+    /// acceleration limit: the faster joints stop late and the arm leaves its path. In the
+    /// emulator (40 rad/s², the 9 ms servo above) a hold of any length costs 0.26 mrad at
+    /// 0.6 rad/s, but 30 ms of it cost 11 mrad at 1.9 rad/s, the speed of the demo's transit
+    /// moves when they were timed at the arm's limits; that stopped demo jobs on the tracking
+    /// limit (`cell/tests/jobs_stream_speed.rs`).
+    pub max_stream_joint_speed: f64,
     /// Longest a capture may take, from asking for the sensor to holding the frame. The
     /// sensor is told this timeout, and the pipeline enforces it as well: a driver that does
     /// not honour it (a hung device, a stalled connection) must not hang the job.
@@ -139,6 +148,7 @@ impl Default for JobLimits {
             acm_samples: 2000,
             servo_lookahead: 0.03,
             servo_gain: 1000.0,
+            max_stream_joint_speed: 0.6,
             capture_timeout: Duration::from_secs(10),
         }
     }

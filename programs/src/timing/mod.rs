@@ -103,6 +103,14 @@ impl JointLimits {
         }
     }
 
+    /// These limits with every velocity limit at most `vmax` (rad/s).
+    pub fn with_max_velocity(mut self, vmax: f64) -> JointLimits {
+        for v in &mut self.vmax {
+            *v = v.min(vmax);
+        }
+        self
+    }
+
     /// Check lengths against `dof` and that every limit is finite and positive.
     pub fn validate(&self, dof: usize) -> Result<(), TimingError> {
         for (field, v) in [("vmax", &self.vmax), ("amax", &self.amax)] {
