@@ -7,7 +7,6 @@ use serde_json::Value;
 use support::{run, scratch};
 
 #[test]
-#[ignore = "long (2.5 min) and still timing-sensitive: it passed in the full suite of 2026-12-24 08:46 (2baf771), but the e2e test of the same demo, run alone right after, failed one part on a 7.2 mrad tracking error (issue 5); CI took 51 of its 60 minutes at the last stop too; run with --ignored"]
 fn demo_meets_every_bar_and_writes_its_artifacts() {
     let out = scratch("cli_demo", "out");
     let _ = std::fs::remove_dir_all(&out);

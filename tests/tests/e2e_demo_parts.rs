@@ -2,16 +2,16 @@
 //! its TCP interfaces, calibration routine, capture, localization, validation, streamed
 //! execution): the TCP the emulated robot actually reached stays within 1 mm of the program's
 //! path on the true part pose. Three seeds keep the runtime sane (each seed calibrates anew,
-//! 12 views, and runs every part). About 6.5 minutes on the 2-core machine (test profile,
-//! 2026-12-24 08:46 full suite: passed; alone at 09:09: the seed-12 plate failed). Its paths depend on the servo stream's timing: the
-//! emulator's servers have their own runtime at real-time priority and each program is one
-//! stream, because the bursts and gaps those prevent moved the robot off its path by 1-19 mrad
-//! on a loaded host (BENCHMARKS.md, demo section).
+//! 12 views, and runs every part): about 6.5 minutes on the 2-core machine (test profile).
+//! Its paths depend on the servo stream's timing: the emulator's servers have their own
+//! runtime at real-time priority and each program is one stream, because the bursts and gaps
+//! those prevent moved the robot off its path by 1-19 mrad on a loaded host; and programs are
+//! timed at `JobLimits::max_stream_joint_speed`, because at the arm's full speed a few missed
+//! servo cycles did the same (`cell/tests/jobs_stream_speed.rs`; BENCHMARKS.md, demo section).
 
 use cell::demo::{run, DemoOptions, BAR_PATH_MM};
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "still timing-sensitive on the 2-core VM: it passed in the full suite at 2baf771 (tracking 0.04-0.13 mrad alone after the fixes), but alone at 09:09 the seed-12 plate stopped on a 7.2 mrad tracking error; that cause is not found yet (issue 5); run with --ignored"]
 async fn every_demo_part_follows_its_true_path_within_a_millimetre() {
     let mut worst: Vec<String> = Vec::new();
     for seed in [11u64, 12, 13] {
