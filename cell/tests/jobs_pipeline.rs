@@ -74,6 +74,8 @@ async fn fixture(
     )));
     let limits = JobLimits {
         acm_samples: 300,
+        // below the 0.27 rad/s the line program's moves reach uncapped, so the cap binds
+        max_stream_joint_speed: 0.15,
         ..Default::default()
     };
     let rt = CellRuntime::new(
@@ -201,7 +203,7 @@ async fn a_valid_program_streams_and_a_colliding_one_is_never_sent() {
         ex.tracking_error_rad < 2e-3 && ex.coverage_error_rad < 2e-3,
         "{ex:?}"
     );
-    // streamed at no more than the job limits' joint speed
+    // streamed at the job limits' joint speed, not faster
     let cap = f.rt.limits.max_stream_joint_speed;
     let fastest = o
         .prepared
@@ -209,7 +211,10 @@ async fn a_valid_program_streams_and_a_colliding_one_is_never_sent() {
         .windows(2)
         .map(|w| max_diff(&w[0], &w[1]) / o.prepared.dt)
         .fold(0.0, f64::max);
-    assert!(fastest <= cap * 1.01, "{fastest} rad/s, cap {cap}");
+    assert!(
+        fastest <= cap * 1.01 && fastest > 0.9 * cap,
+        "{fastest} rad/s, cap {cap}"
+    );
     // the robot ended where the program ends, at rest
     let end = f.sim.emulator().state().actual_q;
     assert!(
