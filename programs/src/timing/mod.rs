@@ -103,10 +103,12 @@ impl JointLimits {
         }
     }
 
-    /// These limits with every velocity limit at most `vmax` (rad/s).
+    /// These limits with every velocity limit at most `vmax` (rad/s). A `vmax` that is not a
+    /// positive number replaces every limit, so that [`validate`](Self::validate) refuses it
+    /// instead of it being ignored (`f64::min` would drop a NaN).
     pub fn with_max_velocity(mut self, vmax: f64) -> JointLimits {
         for v in &mut self.vmax {
-            *v = v.min(vmax);
+            *v = if vmax > 0.0 { v.min(vmax) } else { vmax };
         }
         self
     }
@@ -405,5 +407,21 @@ mod tests {
         assert_eq!(limits.vmax, vec![std::f64::consts::PI, 2.5]);
         assert_eq!(limits.amax, vec![4.0, 4.0]);
         assert!(limits.validate(2).is_ok());
+    }
+
+    #[test]
+    fn a_velocity_cap_lowers_the_faster_limits_and_a_bad_one_is_refused() {
+        let limits = JointLimits {
+            vmax: vec![0.5, 2.0],
+            amax: vec![1.0, 1.0],
+        };
+        assert_eq!(limits.clone().with_max_velocity(1.0).vmax, vec![0.5, 1.0]);
+        for bad in [f64::NAN, 0.0, -1.0] {
+            let e = limits.clone().with_max_velocity(bad).validate(2);
+            assert!(
+                matches!(e, Err(TimingError::BadLimit { field: "vmax", .. })),
+                "{bad}: {e:?}"
+            );
+        }
     }
 }
