@@ -30,14 +30,18 @@ fn deviation_after_hold(speed: f64, hold: usize) -> f64 {
     };
     let mut c = Controller::new(cfg, Box::new(kin), None);
     let q0 = c.st.actual_q;
-    let samples = 700;
-    // The path speeds up at the timing's joint acceleration, as a timed program does, to
-    // `speed` at sample `ramp`. The script writes one setpoint per cycle, as the streaming
-    // loop does, and sleeps through the hold, as a stalled PC does (servoj keeps its last
-    // target meanwhile; the samples then go on where they stopped, as `LatePolicy::Delay`).
+    let samples = 1000;
+    // The path speeds up and slows down at the timing's joint acceleration, as a timed program
+    // does, reaching `speed` after `ramp` samples. The script writes one setpoint per cycle, as
+    // the streaming loop does, and sleeps through the hold, as a stalled PC does (servoj keeps
+    // its last target meanwhile; the samples then go on where they stopped, as
+    // `LatePolicy::Delay`). The last setpoint is held 100 cycles, so the arm settles on it
+    // before the program ends.
     let ramp = (speed / limits.amax / DT).ceil();
+    let n = samples as f64;
+    let length = speed * (n - ramp) * DT;
     let src = format!(
-        "def p():\n  q0 = {q0:?}\n  d = {DIRECTION:?}\n  q = q0\n  i = 0\n  while i < {samples}:\n    i = i + 1\n    s = {speed} * (i - {ramp} / 2) * {DT}\n    if i < {ramp}:\n      s = {speed} * i * i / (2 * {ramp}) * {DT}\n    end\n    j = 0\n    while j < 6:\n      q[j] = q0[j] + d[j] * s\n      j = j + 1\n    end\n    servoj(q, t={DT}, lookahead_time={look}, gain={gain})\n    if i == 400 and {hold} > 0:\n      sleep({hold} * {DT})\n    end\n  end\nend\n",
+        "def p():\n  q0 = {q0:?}\n  d = {DIRECTION:?}\n  q = q0\n  i = 0.0\n  while i < {n:.1}:\n    i = i + 1.0\n    s = {speed:.6} * (i - {ramp:.1} / 2.0) * {DT}\n    if i < {ramp:.1}:\n      s = {speed:.6} * i * i / (2.0 * {ramp:.1}) * {DT}\n    end\n    if i > {n:.1} - {ramp:.1}:\n      s = {length:.12} - {speed:.6} * ({n:.1} - i) * ({n:.1} - i) / (2.0 * {ramp:.1}) * {DT}\n    end\n    j = 0\n    while j < 6:\n      q[j] = q0[j] + d[j] * s\n      j = j + 1\n    end\n    servoj(q, t={DT}, lookahead_time={look}, gain={gain})\n    if i == 400.0 and {hold} > 0:\n      sleep({hold} * {DT})\n    end\n  end\n  k = 0\n  while k < 100:\n    servoj(q, t={DT}, lookahead_time={look}, gain={gain})\n    k = k + 1\n  end\nend\n",
         look = limits.servo_lookahead,
         gain = limits.servo_gain,
     );
@@ -45,7 +49,7 @@ fn deviation_after_hold(speed: f64, hold: usize) -> f64 {
     let norm = DIRECTION.iter().map(|x| x * x).sum::<f64>().sqrt();
     let u: Vec<f64> = DIRECTION.iter().map(|x| x / norm).collect();
     let mut worst = 0.0f64;
-    for _ in 0..(samples + hold + 100) {
+    for _ in 0..(samples + hold + 150) {
         c.step();
         let p: Vec<f64> = (0..6).map(|k| c.st.actual_q[k] - q0[k]).collect();
         let along: f64 = p.iter().zip(&u).map(|(a, b)| a * b).sum();
@@ -54,11 +58,11 @@ fn deviation_after_hold(speed: f64, hold: usize) -> f64 {
             .fold(0.0, f64::max);
         worst = worst.max(off);
     }
-    // the arm did travel the line
-    let travelled = (c.st.actual_q[0] - q0[0]).abs();
+    // the arm travelled the whole line and came to rest at its end
+    let travelled = c.st.actual_q[0] - q0[0];
     assert!(
-        travelled > 0.6 * speed * samples as f64 * DT,
-        "joint 0 moved only {travelled} rad"
+        (travelled - length).abs() < 1e-6,
+        "joint 0 moved {travelled} rad, the line is {length} rad long"
     );
     eprintln!("speed {speed} hold {hold}: {worst:.6} rad");
     worst
