@@ -201,7 +201,8 @@ impl NeighbourGraph {
             let mut row = [i; K];
             let mut near = [(u32::MAX, 0.0f32); K + 1];
             let mut count = 0;
-            if self.radius > 0.0 && points.len() > K {
+            // a radius exists only for more than K + 1 points ([`knn_radius`])
+            if self.radius > 0.0 {
                 for radius in [self.radius, 2.0 * self.radius] {
                     count = self.grid.nearest_n_within(p, radius, &mut near);
                     if count == K + 1 {
