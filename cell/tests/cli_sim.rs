@@ -329,3 +329,43 @@ fn sim_serves_dashboard_and_rtde_then_stops_on_sigterm() {
     assert_eq!(status.code(), Some(0), "{err}");
     assert!(err.contains("SIGTERM"), "{err}");
 }
+
+#[test]
+fn sim_dataset_writes_a_bop_dataset_and_reports_it() {
+    let d = dir("dataset");
+    let out = d.join("ds");
+    let out_s = out.to_str().unwrap();
+    let (code, stdout, stderr) = run(&[
+        "--json", "sim", "dataset", CELL, "--scenes", "3", "--out", out_s, "--seed", "5",
+        "--scale", "0.2",
+    ]);
+    assert_eq!(code, 0, "{stderr}");
+    let doc: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(doc["dataset"]["images"], 3);
+    assert_eq!(doc["dataset"]["width"], 256);
+    for f in [
+        "camera.json",
+        "dataset_info.json",
+        "models/models_info.json",
+        "models/obj_000001.ply",
+        "train/000000/scene_gt.json",
+        "train/000000/scene_camera.json",
+        "train/000000/scene_gt_info.json",
+        "train/000000/rgb/000002.png",
+        "train/000000/depth/000002.png",
+    ] {
+        assert!(out.join(f).is_file(), "{f} missing");
+    }
+    let info = read_json(&out.join("dataset_info.json"));
+    assert_eq!(info["objects"][2]["name"], "door");
+    // A second run into the same folder is refused and leaves it as it was.
+    let (code, _, stderr) = run(&["sim", "dataset", CELL, "--scenes", "1", "--out", out_s]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("not empty"), "{stderr}");
+    let (code, _, stderr) = run(&[
+        "sim", "dataset", CELL, "--scenes", "1", "--out", out_s, "--scale", "1.5",
+    ]);
+    assert_ne!(code, 0);
+    assert!(stderr.contains("--scale"), "{stderr}");
+    let _ = std::fs::remove_dir_all(&d);
+}

@@ -1,6 +1,7 @@
 //! placeholder
 pub mod cell;
 pub mod controller;
+pub mod dataset;
 pub mod parts;
 pub mod peripherals;
 pub mod sensors;

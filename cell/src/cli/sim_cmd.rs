@@ -4,6 +4,10 @@
 //! `cell sim render CELL.toml --out DIR [--seed N] [--sensor NAME] [--joints q1,..,q6]`: write
 //! one capture of a simulated sensor (cloud.ply, intensity.png, depth.png, labels.png,
 //! intrinsics.json, capture.json, ground_truth.json) so a person can look at what it sees.
+//!
+//! `cell sim dataset CELL.toml --scenes N --out DIR [--seed S] [--sensor NAME] [--scale F]
+//! [--split NAME]`: write N domain-randomized images of the cell's parts in the BOP format
+//! (`sim::dataset`), in parallel, with a progress bar on stderr.
 
 use super::robot_fk::parse_joints;
 use crate::pose::io::ply;
@@ -35,6 +39,33 @@ pub struct SimArgs {
 pub enum SimCommand {
     /// Write one capture of a simulated sensor (PLY, PNGs, intrinsics and ground-truth JSON).
     Render(RenderArgs),
+    /// Write a domain-randomized BOP dataset of the cell's parts (training data for the
+    /// learned initial pose estimate).
+    Dataset(DatasetArgs),
+}
+
+#[derive(clap::Args, Debug)]
+pub struct DatasetArgs {
+    /// The cell description.
+    pub cell: PathBuf,
+    /// Number of images, each its own randomized cell.
+    #[arg(long)]
+    pub scenes: usize,
+    /// Output folder (new or empty).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Seed of the randomization; image i depends only on (seed, i).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Sensor whose measurement model and intrinsics are used (default: the first).
+    #[arg(long)]
+    pub sensor: Option<String>,
+    /// Image scale against the sensor's resolution, in (0, 1].
+    #[arg(long, default_value_t = 0.5)]
+    pub scale: f64,
+    /// BOP split folder (train, val, test).
+    #[arg(long, default_value = "train")]
+    pub split: String,
 }
 
 /// `cell sim CELL.toml`: run the simulated cell.
@@ -78,6 +109,7 @@ pub struct RenderArgs {
 pub fn run(args: &SimArgs, json: bool) -> anyhow::Result<()> {
     match &args.command {
         Some(SimCommand::Render(r)) => render(r, json),
+        Some(SimCommand::Dataset(d)) => dataset(d, json),
         None => run_cell(&args.run, json),
     }
 }
@@ -203,6 +235,50 @@ fn write_png(path: &Path, img: image::DynamicImage) -> anyhow::Result<()> {
 fn write_json(path: &Path, v: &serde_json::Value) -> anyhow::Result<()> {
     std::fs::write(path, serde_json::to_string_pretty(v)? + "\n")
         .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+fn dataset(args: &DatasetArgs, json: bool) -> anyhow::Result<()> {
+    let desc = load(&args.cell)?;
+    let cfg = sim::dataset::DatasetConfig {
+        scenes: args.scenes,
+        seed: args.seed,
+        sensor: args.sensor.clone(),
+        scale: args.scale,
+        split: args.split.clone(),
+    };
+    let bar = indicatif::ProgressBar::new(args.scenes as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{msg} [{elapsed_precise}] {wide_bar} {pos}/{len} images (eta {eta})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    bar.set_message("rendering");
+    let started = std::time::Instant::now();
+    let summary = sim::dataset::generate(&desc, &cfg, &args.out, &|| bar.inc(1))
+        .map_err(|e| anyhow::anyhow!("{}: {e}", args.cell.display()))?;
+    bar.finish_and_clear();
+    let seconds = started.elapsed().as_secs_f64();
+    let doc = json!({ "dataset": serde_json::to_value(&summary)?, "seconds": seconds });
+    super::emit(json, &doc, || {
+        format!(
+            "wrote {} images ({}×{}) to {}/{}: {} part instances, {} visible; objects: {} ({seconds:.1} s)",
+            summary.images,
+            summary.width,
+            summary.height,
+            summary.out.display(),
+            summary.split,
+            summary.instances,
+            summary.visible_instances,
+            summary
+                .objects
+                .iter()
+                .map(|o| format!("{} = {}", o.obj_id, o.name))
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    });
+    Ok(())
 }
 
 fn render(args: &RenderArgs, json: bool) -> anyhow::Result<()> {

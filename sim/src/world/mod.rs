@@ -116,7 +116,7 @@ fn mesh_shape(m: &TriMesh) -> Result<SharedShape, String> {
     SharedShape::trimesh(v, m.triangles.clone()).map_err(|e| format!("{e:?}"))
 }
 
-fn shape_mesh(shape: &Shape) -> Result<TriMesh, WorldError> {
+pub(crate) fn shape_mesh(shape: &Shape) -> Result<TriMesh, WorldError> {
     Ok(match shape {
         Shape::Box { size } => shapes::box_mesh(*size),
         Shape::Sphere { radius } => shapes::sphere_mesh(*radius, 24, 12),
