@@ -8,6 +8,7 @@
 //! for several parts and instances. Every pose is named `T_a_b` (DESIGN §3); the main result is
 //! `T_scene_model`, mapping model (part) coordinates into the scene cloud's frame.
 
+pub mod estimator;
 pub mod eval;
 pub mod filter;
 pub mod frames;

@@ -285,8 +285,9 @@ fn setup(desc: &CellDescription, cfg: &DatasetConfig) -> Result<Setup, DatasetEr
 }
 
 /// One part instance in one image.
-pub(crate) struct Placed {
+pub struct Placed {
     pub obj_id: u32,
+    pub part: String,
     /// `T_camera_part`.
     pub t_camera_part: Isometry3<f64>,
     /// Full silhouette (occlusion ignored), and the pixels where the part is what is seen.
@@ -295,7 +296,9 @@ pub(crate) struct Placed {
 }
 
 /// One rendered image with its annotations.
-pub(crate) struct Image {
+pub struct Image {
+    /// The sensor's capture as rendered (its intensity before the lighting randomization).
+    pub capture: sensors::Capture,
     pub rgb: Vec<u8>,
     /// Depth in units of [`DEPTH_SCALE_MM`], 0 = no measurement.
     pub depth: Vec<u16>,
@@ -597,6 +600,7 @@ fn render_image(s: &Setup, seed: u64, index: usize) -> Image {
             let t_camera_part = t_camera_base * t_base_part;
             Placed {
                 obj_id: p.obj_id,
+                part: p.name.clone(),
                 t_camera_part,
                 mask: silhouette(s, p, &t_camera_part),
                 mask_visib: cap.labels.iter().map(|&l| l == label).collect(),
@@ -604,10 +608,37 @@ fn render_image(s: &Setup, seed: u64, index: usize) -> Image {
         })
         .collect();
     Image {
+        capture: cap,
         rgb,
         depth,
         t_base_camera,
         placed,
+    }
+}
+
+/// Renders images of randomized cells one at a time, as [`generate`] writes them: for
+/// evaluating an estimator on fresh scenes without files.
+pub struct Generator {
+    setup: Setup,
+    seed: u64,
+}
+
+impl Generator {
+    pub fn new(desc: &CellDescription, cfg: &DatasetConfig) -> Result<Generator, DatasetError> {
+        Ok(Generator {
+            setup: setup(desc, cfg)?,
+            seed: cfg.seed,
+        })
+    }
+
+    /// Image `index` (the same as image `index` of a dataset with this seed and scale).
+    pub fn image(&self, index: usize) -> Image {
+        render_image(&self.setup, self.seed, index)
+    }
+
+    /// The pinhole intrinsics of the images.
+    pub fn intrinsics(&self) -> &Intrinsics {
+        &self.setup.k
     }
 }
 
