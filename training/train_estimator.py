@@ -1,0 +1,356 @@
+#!/usr/bin/env python3
+"""Train the learned initial pose estimate of the demo parts and export it to ONNX.
+
+Input: BOP datasets written by `cell sim dataset` (see docs/estimator.md).
+Approach (the keypoint family of the issue): a small fully-convolutional network over the
+intensity and depth image predicts, per part, a visible-surface segmentation and, at every
+pixel, the 2-D offsets to the projections of nine keypoints of the part (the eight corners of
+its 3-D bounding box and the box centre), PVNet-style vector fields. At run time each
+segmented region votes for the keypoints (median over its pixels) and PnP-RANSAC turns the
+nine 2-D/3-D pairs into T_camera_part; the region's mean probability is the confidence.
+
+Everything the runtime needs besides the ONNX graph goes into a JSON sidecar: the input size
+and normalisation, the part names and keypoints (m, part frame), the offset scale.
+
+Reproducible from a seed: `--seed` fixes the weights' initialisation and the batch order;
+training runs on the CPU (torch.set_num_threads), deterministic algorithms on.
+"""
+
+import argparse
+import json
+import math
+import os
+import random
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from PIL import Image
+
+# Depth normalisation: (z - DEPTH_MEAN) / DEPTH_SPAN, z in metres; 0 where no measurement.
+DEPTH_MEAN = 1.0
+DEPTH_SPAN = 0.5
+# Offsets are predicted in pixels / OFFSET_SCALE.
+OFFSET_SCALE = 32.0
+N_KP = 9
+# Input pixels per output cell; cell (i, j) stands for input pixel (STRIDE·j + c, STRIDE·i + c),
+# c = (STRIDE − 1) / 2.
+STRIDE = 4
+
+
+def keypoints_of(info):
+    """The nine keypoints (m, model frame) of a models_info entry (mm)."""
+    lo = np.array([info["min_x"], info["min_y"], info["min_z"]]) / 1000.0
+    size = np.array([info["size_x"], info["size_y"], info["size_z"]]) / 1000.0
+    corners = [lo + size * np.array([i & 1, (i >> 1) & 1, (i >> 2) & 1]) for i in range(8)]
+    return np.array(corners + [lo + size / 2.0])
+
+
+class BopSet:
+    """All images of a BOP split in memory: gray, depth (m), per-pixel visible instance."""
+
+    def __init__(self, root, split):
+        root = Path(root)
+        self.info = json.loads((root / "dataset_info.json").read_text())
+        models = json.loads((root / "models" / "models_info.json").read_text())
+        self.names = [o["name"] for o in self.info["objects"]]
+        self.obj_ids = [o["obj_id"] for o in self.info["objects"]]
+        self.kp3d = np.stack([keypoints_of(models[str(i)]) for i in self.obj_ids])
+        self.gray, self.depth, self.inst, self.anns, self.K = [], [], [], [], []
+        for folder in sorted((root / split).iterdir()):
+            gt = json.loads((folder / "scene_gt.json").read_text())
+            cam = json.loads((folder / "scene_camera.json").read_text())
+            for key in sorted(gt, key=int):
+                im = int(key)
+                rgb = np.asarray(Image.open(folder / "rgb" / f"{im:06d}.png"))
+                self.gray.append(rgb.mean(axis=2).astype(np.uint8))
+                d = np.asarray(Image.open(folder / "depth" / f"{im:06d}.png")).astype(np.float32)
+                self.depth.append((d * cam[key]["depth_scale"] / 1000.0).astype(np.float16))
+                inst = np.full(rgb.shape[:2], 255, np.uint8)
+                anns = []
+                for g, a in enumerate(gt[key]):
+                    m = np.asarray(Image.open(folder / "mask_visib" / f"{im:06d}_{g:06d}.png")) > 0
+                    inst[m] = g
+                    R = np.array(a["cam_R_m2c"]).reshape(3, 3)
+                    t = np.array(a["cam_t_m2c"]) / 1000.0
+                    anns.append((self.obj_ids.index(a["obj_id"]), R, t))
+                self.inst.append(inst)
+                self.anns.append(anns)
+                self.K.append(np.array(cam[key]["cam_K"]).reshape(3, 3))
+        self.h, self.w = self.gray[0].shape
+        if self.h % STRIDE or self.w % STRIDE:
+            sys.exit(f"image size {self.w}x{self.h} is not a multiple of {STRIDE}")
+        self.gh, self.gw = self.h // STRIDE, self.w // STRIDE
+        self.cells = cell_centres(self.gh, self.gw)
+
+    def __len__(self):
+        return len(self.gray)
+
+    def input(self, i):
+        return make_input(self.gray[i], self.depth[i].astype(np.float32))
+
+    def targets(self, i):
+        """On the output grid: seg (P, gh, gw) in {0, 1}; offsets (P*18, gh, gw)."""
+        P = len(self.names)
+        seg = np.zeros((P, self.gh, self.gw), np.float32)
+        off = np.zeros((P, N_KP, 2, self.gh, self.gw), np.float32)
+        c = (STRIDE - 1) // 2 + 1  # the pixel at (or just past) the cell's centre
+        inst = self.inst[i][c::STRIDE, c::STRIDE]
+        for g, (p, R, t) in enumerate(self.anns[i]):
+            m = inst == g
+            if not m.any():
+                continue
+            seg[p][m] = 1.0
+            cam = (R @ self.kp3d[p].T).T + t
+            uv = (self.K[i] @ cam.T).T
+            uv = uv[:, :2] / uv[:, 2:3]
+            d = (uv[None, :, :] - self.cells[m][:, None, :]) / OFFSET_SCALE  # (n, 9, 2)
+            off[p][:, :, m] = d.transpose(1, 2, 0)
+        return seg, off.reshape(P * N_KP * 2, self.gh, self.gw)
+
+
+def cell_centres(gh, gw):
+    """Input-pixel coordinates (x, y) of the output cells' centres, (gh, gw, 2)."""
+    ys, xs = np.mgrid[0:gh, 0:gw]
+    c = (STRIDE - 1) / 2.0
+    return np.stack([xs * STRIDE + c, ys * STRIDE + c], axis=-1).astype(np.float32)
+
+
+def make_input(gray_u8, depth_m):
+    valid = (depth_m > 0).astype(np.float32)
+    d = np.where(valid > 0, (depth_m - DEPTH_MEAN) / DEPTH_SPAN, 0.0).astype(np.float32)
+    g = gray_u8.astype(np.float32) / 255.0 - 0.5
+    return np.stack([g, d, valid])
+
+
+def block(cin, cout, stride=1, dilation=1):
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, 3, stride, padding=dilation, dilation=dilation, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+        nn.Conv2d(cout, cout, 3, 1, padding=dilation, dilation=dilation, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.ReLU(inplace=True),
+    )
+
+
+class Net(nn.Module):
+    """A small U-Net: a stride-2 stem, down to stride 16, back up to stride 4 (the output grid:
+    one cell per STRIDE × STRIDE input pixels). Sized for training on two CPU cores."""
+
+    def __init__(self, parts):
+        super().__init__()
+        self.parts = parts
+        self.e1 = block(3, 32, 2)  # 2
+        self.e2 = block(32, 48, 2)  # 4
+        self.e3 = block(48, 64, 2)  # 8
+        self.e4 = nn.Sequential(block(64, 96, 2), block(96, 96, dilation=2))  # 16
+        self.context = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Conv2d(96, 96, 1), nn.ReLU(inplace=True))
+        self.d3 = block(96 + 96 + 64, 64)
+        self.d2 = block(64 + 48, 48)
+        # The head also sees each cell's own image position (CoordConv), so an offset can be
+        # "keypoint − here" with the keypoint a property of the whole region.
+        self.head = nn.Sequential(nn.Conv2d(48 + 2, 64, 3, padding=1), nn.ReLU(inplace=True))
+        self.seg = nn.Conv2d(64, parts, 1)
+        self.off = nn.Conv2d(64, parts * N_KP * 2, 1)
+
+    @staticmethod
+    def up(x, skip):
+        return torch.cat([F.interpolate(x, size=skip.shape[-2:], mode="bilinear", align_corners=False), skip], 1)
+
+    def forward(self, x):
+        e1 = self.e1(x)
+        e2 = self.e2(e1)
+        e3 = self.e3(e2)
+        e4 = self.e4(e3)
+        g = self.context(e4).expand(-1, -1, e4.shape[2], e4.shape[3])
+        d = self.d3(self.up(torch.cat([e4, g], 1), e3))
+        d = self.d2(self.up(d, e2))
+        n, _, h, w = d.shape
+        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
+        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
+        d = self.head(torch.cat([d, xs, ys], 1))
+        return torch.sigmoid(self.seg(d)), self.off(d)
+
+
+def batches(ds, order, size):
+    for k in range(0, len(order), size):
+        idx = order[k : k + size]
+        x = np.stack([ds.input(i) for i in idx])
+        seg, off = zip(*(ds.targets(i) for i in idx))
+        yield torch.from_numpy(x), torch.from_numpy(np.stack(seg)), torch.from_numpy(np.stack(off))
+
+
+def loss_fn(pred_seg, pred_off, seg, off):
+    P = seg.shape[1]
+    bce = F.binary_cross_entropy(pred_seg.clamp(1e-6, 1 - 1e-6), seg)
+    w = seg.repeat_interleave(N_KP * 2, dim=1)
+    l1 = (F.smooth_l1_loss(pred_off, off, reduction="none", beta=0.05) * w).sum() / w.sum().clamp(min=1.0)
+    return bce * 2.0 + l1, bce.item(), l1.item()
+
+
+def decode(seg, off, K, kp3d, threshold=0.5, min_pixels=4):
+    """Regions of each part → (part, R, t, confidence, cells); OpenCV PnP-RANSAC (the Rust
+    runtime uses calib's). seg (P, gh, gw), off (P*18, gh, gw) numpy."""
+    import cv2
+
+    P, h, w = seg.shape
+    centres = cell_centres(h, w)
+    xs, ys = centres[..., 0], centres[..., 1]
+    out = []
+    for p in range(P):
+        m = (seg[p] > threshold).astype(np.uint8)
+        n, lab = cv2.connectedComponents(m)
+        for c in range(1, n):
+            r = lab == c
+            if r.sum() < min_pixels:
+                continue
+            o = off[p * N_KP * 2 : (p + 1) * N_KP * 2].reshape(N_KP, 2, h, w)[:, :, r] * OFFSET_SCALE
+            votes = o + np.stack([xs[r], ys[r]])[None]
+            kp2d = np.median(votes, axis=2).astype(np.float64)
+            ok, rvec, tvec, inl = cv2.solvePnPRansac(
+                kp3d[p].astype(np.float64), kp2d, K, None, reprojectionError=3.0, iterationsCount=100,
+                flags=cv2.SOLVEPNP_EPNP,
+            )
+            if not ok:
+                continue
+            ok, rvec, tvec = cv2.solvePnP(kp3d[p], kp2d, K, None, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
+            R, _ = cv2.Rodrigues(rvec)
+            out.append((p, R, tvec.ravel(), float(seg[p][r].mean()), int(r.sum())))
+    return out
+
+
+def evaluate(net, ds, limit=None):
+    """Per annotated visible instance: is the best detection of its part within 30 mm / 15°?"""
+    net.eval()
+    rows = []
+    n = len(ds) if limit is None else min(limit, len(ds))
+    with torch.no_grad():
+        for i in range(n):
+            seg, off = net(torch.from_numpy(ds.input(i))[None])
+            dets = decode(seg[0].numpy(), off[0].numpy(), ds.K[i], ds.kp3d)
+            for g, (p, R, t) in enumerate(ds.anns[i]):
+                vis = (ds.inst[i] == g).sum()
+                if vis < 100:
+                    continue
+                best = None
+                for dp, dR, dt, conf, px in dets:
+                    if dp != p:
+                        continue
+                    te = np.linalg.norm(dt - t) * 1000.0
+                    if best is None or te < best[0]:
+                        cosang = (np.trace(dR.T @ R) - 1.0) / 2.0
+                        best = (te, math.degrees(math.acos(max(-1.0, min(1.0, cosang)))))
+                rows.append((ds.names[p], best))
+    net.train()
+    ok = sum(1 for _, b in rows if b is not None and b[0] <= 30.0 and b[1] <= 15.0)
+    found = sum(1 for _, b in rows if b is not None)
+    per = {}
+    for name, b in rows:
+        a = per.setdefault(name, [0, 0])
+        a[0] += 1
+        a[1] += int(b is not None and b[0] <= 30.0 and b[1] <= 15.0)
+    te = sorted(b[0] for _, b in rows if b is not None)
+    re = sorted(b[1] for _, b in rows if b is not None)
+    return {
+        "instances": len(rows),
+        "detected": found,
+        "within_30mm_15deg": ok,
+        "rate": ok / max(1, len(rows)),
+        "per_part": {k: {"instances": v[0], "within": v[1]} for k, v in per.items()},
+        "median_translation_mm": te[len(te) // 2] if te else None,
+        "median_rotation_deg": re[len(re) // 2] if re else None,
+    }
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--train", required=True, help="BOP dataset folder (cell sim dataset)")
+    ap.add_argument("--val", required=True, help="BOP dataset rendered with other seeds")
+    ap.add_argument("--out", required=True, help="output ONNX path; the sidecar is OUT with .json")
+    ap.add_argument("--epochs", type=int, default=20)
+    ap.add_argument("--batch", type=int, default=16)
+    ap.add_argument("--lr", type=float, default=2e-3)
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--threads", type=int, default=os.cpu_count() or 2)
+    ap.add_argument("--time-limit", type=float, default=0.0, help="stop after this many minutes (0: none)")
+    a = ap.parse_args()
+
+    random.seed(a.seed)
+    np.random.seed(a.seed)
+    torch.manual_seed(a.seed)
+    torch.set_num_threads(a.threads)
+    torch.use_deterministic_algorithms(True)
+
+    t0 = time.time()
+    train = BopSet(a.train, "train")
+    val = BopSet(a.val, "val") if (Path(a.val) / "val").exists() else BopSet(a.val, "train")
+    if train.names != val.names:
+        sys.exit(f"the train parts {train.names} differ from the val parts {val.names}")
+    print(f"loaded {len(train)} train, {len(val)} val images ({train.w}x{train.h}) in {time.time() - t0:.0f} s", flush=True)
+
+    net = Net(len(train.names))
+    opt = torch.optim.AdamW(net.parameters(), lr=a.lr, weight_decay=1e-4)
+    steps = a.epochs * math.ceil(len(train) / a.batch)
+    sched = torch.optim.lr_scheduler.OneCycleLR(opt, max_lr=a.lr, total_steps=steps, pct_start=0.1)
+    rng = np.random.default_rng(a.seed)
+    t_train = time.time()
+    history = []
+    stop = False
+    for epoch in range(a.epochs):
+        order = rng.permutation(len(train))
+        tot = [0.0, 0.0, 0]
+        for x, seg, off in batches(train, order, a.batch):
+            ps, po = net(x)
+            loss, b, l = loss_fn(ps, po, seg, off)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            sched.step()
+            tot[0] += b
+            tot[1] += l
+            tot[2] += 1
+            if a.time_limit and time.time() - t_train > a.time_limit * 60:
+                stop = True
+                break
+        rec = {"epoch": epoch + 1, "bce": tot[0] / max(1, tot[2]), "offset_l1": tot[1] / max(1, tot[2]),
+               "minutes": (time.time() - t_train) / 60}
+        history.append(rec)
+        print(json.dumps(rec), flush=True)
+        if stop:
+            print("time limit reached", flush=True)
+            break
+    train_minutes = (time.time() - t_train) / 60
+    metrics = evaluate(net, val)
+    print("validation:", json.dumps(metrics), flush=True)
+
+    out = Path(a.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    net.eval()
+    dummy = torch.zeros(1, 3, train.h, train.w)
+    torch.onnx.export(net, dummy, str(out), opset_version=17, dynamo=False,
+                      input_names=["input"], output_names=["seg", "offsets"])
+    sidecar = {
+        "format": "cell learned pose estimate v1",
+        "onnx": out.name,
+        "input": {"width": train.w, "height": train.h, "channels": ["gray", "depth", "valid"],
+                  "gray": "u8 / 255 - 0.5", "depth_mean_m": DEPTH_MEAN, "depth_span_m": DEPTH_SPAN},
+        "camera": {"fx": float(train.K[0][0, 0]), "fy": float(train.K[0][1, 1]),
+                   "cx": float(train.K[0][0, 2]), "cy": float(train.K[0][1, 2])},
+        "offset_scale_px": OFFSET_SCALE,
+        "parts": [{"name": n, "keypoints_m": train.kp3d[i].tolist()} for i, n in enumerate(train.names)],
+        "training": {"seed": a.seed, "epochs_run": len(history), "train_images": len(train),
+                     "train_dataset": train.info, "val_images": len(val), "val_dataset": val.info,
+                     "minutes": train_minutes, "threads": a.threads, "torch": torch.__version__,
+                     "history": history, "validation": metrics},
+    }
+    out.with_suffix(".json").write_text(json.dumps(sidecar, indent=1))
+    print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and {out.with_suffix('.json')}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
