@@ -171,8 +171,9 @@ class Net(nn.Module):
         d = self.d3(self.up(torch.cat([e4, g], 1), e3))
         d = self.d2(self.up(d, e2))
         n, _, h, w = d.shape
-        ys = torch.linspace(-1.0, 1.0, h).view(1, 1, h, 1).expand(n, 1, h, w)
-        xs = torch.linspace(-1.0, 1.0, w).view(1, 1, 1, w).expand(n, 1, h, w)
+        # arange in the features' dtype: linspace would be exported as a double constant.
+        ys = (torch.arange(h, dtype=d.dtype) * (2.0 / max(h - 1, 1)) - 1.0).view(1, 1, h, 1).expand(n, 1, h, w)
+        xs = (torch.arange(w, dtype=d.dtype) * (2.0 / max(w - 1, 1)) - 1.0).view(1, 1, 1, w).expand(n, 1, h, w)
         d = self.head(torch.cat([d, xs, ys], 1))
         return torch.sigmoid(self.seg(d)), self.off(d)
 
@@ -267,6 +268,19 @@ def evaluate(net, ds, limit=None):
     }
 
 
+def check_export(net, path, dummy):
+    """The exported graph runs in ONNX Runtime in float32 and agrees with PyTorch."""
+    import onnxruntime
+
+    x = dummy + torch.rand_like(dummy)
+    with torch.no_grad():
+        want = [t.numpy() for t in net(x)]
+    got = onnxruntime.InferenceSession(str(path)).run(None, {"input": x.numpy()})
+    for w, g in zip(want, got):
+        if g.dtype != np.float32 or np.abs(w - g).max() > 1e-3:
+            sys.exit(f"{path}: the ONNX export disagrees with PyTorch ({g.dtype}, {np.abs(w - g).max()})")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--train", required=True, help="BOP dataset folder (cell sim dataset)")
@@ -349,6 +363,7 @@ def main():
                      "history": history, "validation": metrics},
     }
     out.with_suffix(".json").write_text(json.dumps(sidecar, indent=1))
+    check_export(net, out, dummy)
     print(f"wrote {out} ({out.stat().st_size / 1e6:.1f} MB) and {out.with_suffix('.json')}", flush=True)
 
 
