@@ -583,10 +583,10 @@ fn render_image(s: &Setup, seed: u64, index: usize) -> Image {
         .depth
         .iter()
         .map(|&z| {
-            if z.is_finite() && z > 0.0 {
-                (z as f64 * 1000.0 / DEPTH_SCALE_MM)
-                    .round()
-                    .min(u16::MAX as f64) as u16
+            let units = (z as f64 * 1000.0 / DEPTH_SCALE_MM).round();
+            // Beyond the format's 6.5 m there is no measurement rather than a wrong one.
+            if z.is_finite() && z > 0.0 && units <= u16::MAX as f64 {
+                units as u16
             } else {
                 0
             }
