@@ -3,14 +3,12 @@
 //! `scene_camera.json`, `scene_gt_info.json`; plus `dataset_info.json` naming the parts.
 
 use super::{DatasetConfig, DatasetError, Image, Setup, DEPTH_SCALE_MM};
-use cell_types::cell::CellDescription;
 use cell_types::Intrinsics;
 use image::{GrayImage, ImageBuffer, Luma, RgbImage};
 use nalgebra::{Isometry3, Vector3};
 use serde::Serialize;
 use serde_json::{json, Map, Value};
 use std::collections::HashSet;
-use std::io::Write;
 use std::path::Path;
 
 fn io(path: &Path, e: impl std::fmt::Display) -> DatasetError {
@@ -112,30 +110,26 @@ fn ply_mm(mesh: &programs::mesh::TriMesh) -> String {
 /// `models/obj_XXXXXX.ply` and `models/models_info.json`.
 pub(super) fn write_models(
     out: &Path,
-    desc: &CellDescription,
-    ids: &[(u32, &str)],
-) -> Result<Vec<super::ObjectInfo>, DatasetError> {
+    parts: &[super::PartModel],
+) -> Result<Vec<ObjectInfo>, DatasetError> {
     let mut infos = Vec::new();
     let mut table = Map::new();
-    for &(obj_id, name) in ids {
-        let part = desc
-            .part(name)
-            .ok_or_else(|| DatasetError::Cell(format!("no part `{name}`")))?;
-        let mesh = super::load_mesh(&part.mesh)?;
-        let (lo, hi) = mesh
+    for p in parts {
+        let (lo, hi) = p
+            .trimesh
             .aabb()
-            .ok_or_else(|| DatasetError::Cell(format!("{}: empty mesh", part.mesh.display())))?;
-        let path = out.join("models").join(format!("obj_{obj_id:06}.ply"));
-        std::fs::write(&path, ply_mm(&mesh)).map_err(|e| io(&path, e))?;
+            .ok_or_else(|| DatasetError::Cell(format!("part `{}`: empty mesh", p.name)))?;
+        let path = out.join("models").join(format!("obj_{:06}.ply", p.obj_id));
+        std::fs::write(&path, ply_mm(&p.trimesh)).map_err(|e| io(&path, e))?;
         let info = ObjectInfo {
-            obj_id,
-            name: name.to_string(),
-            diameter: diameter(&mesh.vertices) * 1000.0,
+            obj_id: p.obj_id,
+            name: p.name.clone(),
+            diameter: p.diameter * 1000.0,
             min: lo.map(|x| x * 1000.0),
             size: [0, 1, 2].map(|k| (hi[k] - lo[k]) * 1000.0),
         };
         table.insert(
-            obj_id.to_string(),
+            p.obj_id.to_string(),
             json!({
                 "diameter": info.diameter,
                 "min_x": info.min[0], "min_y": info.min[1], "min_z": info.min[2],
@@ -345,26 +339,21 @@ pub(super) fn write_info(
     width: u32,
     height: u32,
 ) -> Result<(), DatasetError> {
-    let path = out.join("dataset_info.json");
-    let v = json!({
-        "generator": "cell sim dataset",
-        "format": "BOP (https://github.com/thodan/bop_toolkit/blob/master/docs/bop_datasets_format.md)",
-        "seed": cfg.seed,
-        "images": cfg.scenes,
-        "split": cfg.split,
-        "scale": cfg.scale,
-        "sensor": cfg.sensor,
-        "width": width,
-        "height": height,
-        "depth_scale_mm": DEPTH_SCALE_MM,
-        "world_frame": "robot base (cam_R_w2c, cam_t_w2c)",
-        "objects": objects,
-    });
-    let mut f = std::fs::File::create(&path).map_err(|e| io(&path, e))?;
-    f.write_all(
-        serde_json::to_string_pretty(&v)
-            .unwrap_or_default()
-            .as_bytes(),
+    write_json(
+        &out.join("dataset_info.json"),
+        &json!({
+            "generator": "cell sim dataset",
+            "format": "BOP (https://github.com/thodan/bop_toolkit/blob/master/docs/bop_datasets_format.md)",
+            "seed": cfg.seed,
+            "images": cfg.scenes,
+            "split": cfg.split,
+            "scale": cfg.scale,
+            "sensor": cfg.sensor,
+            "width": width,
+            "height": height,
+            "depth_scale_mm": DEPTH_SCALE_MM,
+            "world_frame": "robot base (cam_R_w2c, cam_t_w2c)",
+            "objects": objects,
+        }),
     )
-    .map_err(|e| io(&path, e))
 }

@@ -110,8 +110,9 @@ struct PartModel {
     obj_id: u32,
     name: String,
     mesh: Arc<MeshBvh>,
-    /// Vertices (m, part frame) for the mask's image rectangle.
-    vertices: Vec<[f64; 3]>,
+    /// The mesh (m, part frame): its vertices bound the mask's image rectangle, and it is
+    /// written as the BOP model.
+    trimesh: TriMesh,
     /// Radius of the part's footprint about its origin in its xy plane (m).
     radius: f64,
     /// Largest distance between two of its vertices (m).
@@ -246,9 +247,9 @@ fn setup(desc: &CellDescription, cfg: &DatasetConfig) -> Result<Setup, DatasetEr
             obj_id: i as u32 + 1,
             name: part.name.clone(),
             mesh: Arc::new(MeshBvh::new(&mesh)),
-            vertices: mesh.vertices.clone(),
             radius,
             diameter: bop::diameter(&mesh.vertices),
+            trimesh: mesh,
             around,
             spread_xy,
             states,
@@ -309,10 +310,7 @@ pub struct Image {
 
 /// Seed of image `index`: a counter-based mix, so images are independent of thread order.
 fn image_seed(seed: u64, index: usize) -> u64 {
-    let mut z = seed ^ (index as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
+    sensors::splitmix_finalize(seed ^ (index as u64).wrapping_mul(sensors::GOLDEN_GAMMA))
 }
 
 fn scaled_noise(model: &Model, f: f64) -> Model {
@@ -648,7 +646,7 @@ fn silhouette(s: &Setup, p: &PartModel, t_camera_part: &Isometry3<f64>) -> Vec<b
     let (w, h) = (s.width as usize, s.height as usize);
     let mut mask = vec![false; w * h];
     let (mut u0, mut v0, mut u1, mut v1) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-    for v in &p.vertices {
+    for v in &p.trimesh.vertices {
         let q = t_camera_part * Point3::from(*v);
         if q.z <= 1e-6 {
             // Part of it is behind the camera: search the whole image.
@@ -692,14 +690,7 @@ pub fn generate(
 ) -> Result<DatasetSummary, DatasetError> {
     let s = setup(desc, cfg)?;
     bop::prepare_out(out)?;
-    let objects = bop::write_models(
-        out,
-        desc,
-        &s.parts
-            .iter()
-            .map(|p| (p.obj_id, p.name.as_str()))
-            .collect::<Vec<_>>(),
-    )?;
+    let objects = bop::write_models(out, &s.parts)?;
     bop::write_camera(out, &s.k)?;
     let folders = cfg.scenes.div_ceil(IMAGES_PER_FOLDER);
     let mut instances = 0;

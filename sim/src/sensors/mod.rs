@@ -136,12 +136,19 @@ pub struct Capture {
     pub label_names: Vec<String>,
 }
 
-/// splitmix64: a counter-based generator, so that noise is a pure function of (seed, pixel).
-fn mix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
+/// splitmix64's increment.
+pub(crate) const GOLDEN_GAMMA: u64 = 0x9E37_79B9_7F4A_7C15;
+
+/// splitmix64's output function.
+pub(crate) fn splitmix_finalize(mut z: u64) -> u64 {
     z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
     z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
     z ^ (z >> 31)
+}
+
+/// splitmix64: a counter-based generator, so that noise is a pure function of (seed, pixel).
+fn mix(z: u64) -> u64 {
+    splitmix_finalize(z.wrapping_add(GOLDEN_GAMMA))
 }
 
 /// A standard normal sample determined by `(seed, key)` (Box–Muller).
