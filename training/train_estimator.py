@@ -2,15 +2,17 @@
 """Train the learned initial pose estimate of the demo parts and export it to ONNX.
 
 Input: BOP datasets written by `cell sim dataset` (see docs/estimator.md).
-Approach (the keypoint family of the issue): a small fully-convolutional network over the
-intensity and depth image predicts, per part, a visible-surface segmentation and, at every
-pixel, the 2-D offsets to the projections of nine keypoints of the part (the eight corners of
-its 3-D bounding box and the box centre), PVNet-style vector fields. At run time each
-segmented region votes for the keypoints (median over its pixels) and PnP-RANSAC turns the
-nine 2-D/3-D pairs into T_camera_part; the region's mean probability is the confidence.
+Approach (the keypoint + PnP-RANSAC family of the issue, with dense keypoints): a small
+fully-convolutional network over the intensity and depth image predicts, per part and per
+output cell, a visible-surface probability and the part-frame 3-D point the cell sees (its
+model coordinates, as in DPOD / CDPN / Pix2Pose). Every segmented cell is thus a 2-D/3-D
+correspondence; PnP-RANSAC over a region's cells gives T_camera_part, and the region's mean
+probability is the confidence. The bounding-box keypoint vector fields (PVNet) were tried
+first and did not learn on two CPU cores (docs/estimator.md): an offset to a corner depends on
+where the whole region is, while a cell's model point depends on what it sees around it.
 
 Everything the runtime needs besides the ONNX graph goes into a JSON sidecar: the input size
-and normalisation, the part names and keypoints (m, part frame), the offset scale.
+and normalisation, the output grid, the part names and their coordinate normalisation.
 
 Reproducible from a seed: `--seed` fixes the weights' initialisation and the batch order;
 training runs on the CPU (torch.set_num_threads), deterministic algorithms on.
@@ -34,20 +36,16 @@ from PIL import Image
 # Depth normalisation: (z - DEPTH_MEAN) / DEPTH_SPAN, z in metres; 0 where no measurement.
 DEPTH_MEAN = 1.0
 DEPTH_SPAN = 0.5
-# Offsets are predicted in pixels / OFFSET_SCALE.
-OFFSET_SCALE = 32.0
-N_KP = 9
-# Input pixels per output cell; cell (i, j) stands for input pixel (STRIDE·j + c, STRIDE·i + c),
-# c = (STRIDE − 1) / 2.
+# Input pixels per output cell; cell (i, j) stands for input pixel (STRIDE·j + C, STRIDE·i + C).
 STRIDE = 4
+C = STRIDE // 2
 
 
-def keypoints_of(info):
-    """The nine keypoints (m, model frame) of a models_info entry (mm)."""
+def centre_of(info):
+    """The bounding-box centre (m, model frame) of a models_info entry (mm)."""
     lo = np.array([info["min_x"], info["min_y"], info["min_z"]]) / 1000.0
     size = np.array([info["size_x"], info["size_y"], info["size_z"]]) / 1000.0
-    corners = [lo + size * np.array([i & 1, (i >> 1) & 1, (i >> 2) & 1]) for i in range(8)]
-    return np.array(corners + [lo + size / 2.0])
+    return lo + size / 2.0
 
 
 class BopSet:
@@ -59,7 +57,8 @@ class BopSet:
         models = json.loads((root / "models" / "models_info.json").read_text())
         self.names = [o["name"] for o in self.info["objects"]]
         self.obj_ids = [o["obj_id"] for o in self.info["objects"]]
-        self.kp3d = np.stack([keypoints_of(models[str(i)]) for i in self.obj_ids])
+        self.centres = np.stack([centre_of(models[str(i)]) for i in self.obj_ids])
+        self.diameters = np.array([models[str(i)]["diameter"] / 1000.0 for i in self.obj_ids])
         self.gray, self.depth, self.inst, self.anns, self.K = [], [], [], [], []
         for folder in sorted((root / split).iterdir()):
             gt = json.loads((folder / "scene_gt.json").read_text())
@@ -94,30 +93,49 @@ class BopSet:
         return make_input(self.gray[i], self.depth[i].astype(np.float32))
 
     def targets(self, i):
-        """On the output grid: seg (P, gh, gw) in {0, 1}; offsets (P*18, gh, gw)."""
+        """On the output grid: seg (P, gh, gw) in {0, 1}; coords (P*3, gh, gw), the normalised
+        model coordinates (X − centre) / (diameter / 2) of each visible cell with a depth;
+        weight (P, gh, gw), 1 where a coordinate target exists."""
         P = len(self.names)
         seg = np.zeros((P, self.gh, self.gw), np.float32)
-        off = np.zeros((P, N_KP, 2, self.gh, self.gw), np.float32)
-        c = (STRIDE - 1) // 2 + 1  # the pixel at (or just past) the cell's centre
-        inst = self.inst[i][c::STRIDE, c::STRIDE]
+        xyz = np.zeros((P, 3, self.gh, self.gw), np.float32)
+        wgt = np.zeros((P, self.gh, self.gw), np.float32)
+        inst = self.inst[i][C::STRIDE, C::STRIDE]
+        z = cell_depth(self.depth[i].astype(np.float32))
+        K = self.K[i]
+        # the camera-frame ray of each cell's pixel, scaled by its measured depth
+        u, v = self.cells[..., 0], self.cells[..., 1]
+        cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=-1)
         for g, (p, R, t) in enumerate(self.anns[i]):
             m = inst == g
             if not m.any():
                 continue
             seg[p][m] = 1.0
-            cam = (R @ self.kp3d[p].T).T + t
-            uv = (self.K[i] @ cam.T).T
-            uv = uv[:, :2] / uv[:, 2:3]
-            d = (uv[None, :, :] - self.cells[m][:, None, :]) / OFFSET_SCALE  # (n, 9, 2)
-            off[p][:, :, m] = d.transpose(1, 2, 0)
-        return seg, off.reshape(P * N_KP * 2, self.gh, self.gw)
+            m = m & (z > 0)
+            model = (cam[m] - t) @ R  # R^T (X − t), row vectors
+            xyz[p][:, m] = ((model - self.centres[p]) / (self.diameters[p] / 2.0)).T
+            wgt[p][m] = 1.0
+        return seg, xyz.reshape(P * 3, self.gh, self.gw), wgt
 
 
 def cell_centres(gh, gw):
-    """Input-pixel coordinates (x, y) of the output cells' centres, (gh, gw, 2)."""
+    """Input-pixel coordinates (x, y) of the pixel each output cell stands for, (gh, gw, 2)."""
     ys, xs = np.mgrid[0:gh, 0:gw]
-    c = (STRIDE - 1) / 2.0
-    return np.stack([xs * STRIDE + c, ys * STRIDE + c], axis=-1).astype(np.float32)
+    return np.stack([xs * STRIDE + C, ys * STRIDE + C], axis=-1).astype(np.float32)
+
+
+def cell_depth(depth_m):
+    """The measured depth (m, 0: none) at each output cell's pixel, (gh, gw)."""
+    return depth_m[C::STRIDE, C::STRIDE]
+
+
+def apparent_size(fx, diameter, z_cells):
+    """fx · diameter / (median measured depth over the cells): the part's size in pixels,
+    or None when no cell has a depth."""
+    z = z_cells[z_cells > 0]
+    if z.size == 0:
+        return None
+    return fx * diameter / float(np.median(z))
 
 
 def make_input(gray_u8, depth_m):
@@ -152,11 +170,11 @@ class Net(nn.Module):
         self.context = nn.Sequential(nn.AdaptiveAvgPool2d(1), nn.Conv2d(96, 96, 1), nn.ReLU(inplace=True))
         self.d3 = block(96 + 96 + 64, 64)
         self.d2 = block(64 + 48, 48)
-        # The head also sees each cell's own image position (CoordConv), so an offset can be
-        # "keypoint − here" with the keypoint a property of the whole region.
+        # The head also sees each cell's own image position (CoordConv): where a part is in
+        # the image changes how its surface is seen.
         self.head = nn.Sequential(nn.Conv2d(48 + 2, 64, 3, padding=1), nn.ReLU(inplace=True))
         self.seg = nn.Conv2d(64, parts, 1)
-        self.off = nn.Conv2d(64, parts * N_KP * 2, 1)
+        self.xyz = nn.Conv2d(64, parts * 3, 1)
 
     @staticmethod
     def up(x, skip):
@@ -175,54 +193,74 @@ class Net(nn.Module):
         ys = (torch.arange(h, dtype=d.dtype) * (2.0 / max(h - 1, 1)) - 1.0).view(1, 1, h, 1).expand(n, 1, h, w)
         xs = (torch.arange(w, dtype=d.dtype) * (2.0 / max(w - 1, 1)) - 1.0).view(1, 1, 1, w).expand(n, 1, h, w)
         d = self.head(torch.cat([d, xs, ys], 1))
-        return torch.sigmoid(self.seg(d)), self.off(d)
+        return torch.sigmoid(self.seg(d)), self.xyz(d)
 
 
 def batches(ds, order, size):
     for k in range(0, len(order), size):
         idx = order[k : k + size]
         x = np.stack([ds.input(i) for i in idx])
-        seg, off = zip(*(ds.targets(i) for i in idx))
-        yield torch.from_numpy(x), torch.from_numpy(np.stack(seg)), torch.from_numpy(np.stack(off))
+        seg, xyz, wgt = zip(*(ds.targets(i) for i in idx))
+        yield (torch.from_numpy(x), torch.from_numpy(np.stack(seg)), torch.from_numpy(np.stack(xyz)),
+               torch.from_numpy(np.stack(wgt)))
 
 
-def loss_fn(pred_seg, pred_off, seg, off):
-    P = seg.shape[1]
+def loss_fn(pred_seg, pred_xyz, seg, xyz, wgt):
     bce = F.binary_cross_entropy(pred_seg.clamp(1e-6, 1 - 1e-6), seg)
-    w = seg.repeat_interleave(N_KP * 2, dim=1)
-    l1 = (F.smooth_l1_loss(pred_off, off, reduction="none", beta=0.05) * w).sum() / w.sum().clamp(min=1.0)
+    w = wgt.repeat_interleave(3, dim=1)
+    l1 = (F.smooth_l1_loss(pred_xyz, xyz, reduction="none", beta=0.02) * w).sum() / w.sum().clamp(min=1.0)
     return bce * 2.0 + l1, bce.item(), l1.item()
 
 
-def decode(seg, off, K, kp3d, threshold=0.5, min_pixels=4):
+def decode(seg, xyz, K, centres, diameters, zgrid, threshold=0.5, min_cells=6):
     """Regions of each part → (part, R, t, confidence, cells); OpenCV PnP-RANSAC (the Rust
-    runtime uses calib's). seg (P, gh, gw), off (P*18, gh, gw) numpy."""
+    runtime uses calib's). seg (P, gh, gw), xyz (P*3, gh, gw) numpy, zgrid (gh, gw) m."""
     import cv2
 
     P, h, w = seg.shape
-    centres = cell_centres(h, w)
-    xs, ys = centres[..., 0], centres[..., 1]
+    cells = cell_centres(h, w)
     out = []
     for p in range(P):
         m = (seg[p] > threshold).astype(np.uint8)
-        n, lab = cv2.connectedComponents(m)
+        n, lab = cv2.connectedComponents(m, connectivity=4)
         for c in range(1, n):
             r = lab == c
-            if r.sum() < min_pixels:
+            if r.sum() < min_cells:
                 continue
-            o = off[p * N_KP * 2 : (p + 1) * N_KP * 2].reshape(N_KP, 2, h, w)[:, :, r] * OFFSET_SCALE
-            votes = o + np.stack([xs[r], ys[r]])[None]
-            kp2d = np.median(votes, axis=2).astype(np.float64)
+            s = apparent_size(K[0, 0], diameters[p], zgrid[r])
+            if s is None:
+                continue
+            obj = (xyz[3 * p : 3 * p + 3][:, r].T * (diameters[p] / 2.0) + centres[p]).astype(np.float64)
+            img = cells[r].astype(np.float64)
             ok, rvec, tvec, inl = cv2.solvePnPRansac(
-                kp3d[p].astype(np.float64), kp2d, K, None, reprojectionError=3.0, iterationsCount=100,
+                obj, img, K, None, reprojectionError=max(1.0, 0.05 * s), iterationsCount=200,
                 flags=cv2.SOLVEPNP_EPNP,
             )
-            if not ok:
+            if not ok or inl is None or len(inl) < 6:
                 continue
-            ok, rvec, tvec = cv2.solvePnP(kp3d[p], kp2d, K, None, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
+            inl = inl.ravel()
+            ok, rvec, tvec = cv2.solvePnP(obj[inl], img[inl], K, None, rvec, tvec, True, cv2.SOLVEPNP_ITERATIVE)
             R, _ = cv2.Rodrigues(rvec)
-            out.append((p, R, tvec.ravel(), float(seg[p][r].mean()), int(r.sum())))
+            t = tvec.ravel()
+            # The regressed model points are pulled toward the part's centre where the network
+            # is unsure, which PnP reads as a smaller part farther away. The inliers' measured
+            # depths fix that: the rigid fit of their camera points to their model points.
+            z = zgrid[r][inl]
+            u, v = img[inl, 0], img[inl, 1]
+            cam = np.stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z], axis=-1)[z > 0]
+            if len(cam) >= 6:
+                R, t = rigid_fit(obj[inl][z > 0], cam)
+            out.append((p, R, t, float(seg[p][r].mean()), int(r.sum())))
     return out
+
+
+def rigid_fit(model, cam):
+    """R, t minimising Σ |R·model + t − cam|² (Kabsch)."""
+    mm, mc = model.mean(0), cam.mean(0)
+    U, _, Vt = np.linalg.svd((cam - mc).T @ (model - mm))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
+    R = U @ D @ Vt
+    return R, mc - R @ mm
 
 
 def evaluate(net, ds, limit=None):
@@ -230,13 +268,16 @@ def evaluate(net, ds, limit=None):
     net.eval()
     rows = []
     n = len(ds) if limit is None else min(limit, len(ds))
+    # 100 visible pixels at 160 × 128, as many of the image at other sizes
+    min_visible = 100.0 * ds.w * ds.h / (160 * 128)
     with torch.no_grad():
         for i in range(n):
-            seg, off = net(torch.from_numpy(ds.input(i))[None])
-            dets = decode(seg[0].numpy(), off[0].numpy(), ds.K[i], ds.kp3d)
+            seg, xyz = net(torch.from_numpy(ds.input(i))[None])
+            zgrid = cell_depth(ds.depth[i].astype(np.float32))
+            dets = decode(seg[0].numpy(), xyz[0].numpy(), ds.K[i], ds.centres, ds.diameters, zgrid)
             for g, (p, R, t) in enumerate(ds.anns[i]):
                 vis = (ds.inst[i] == g).sum()
-                if vis < 100:
+                if vis < min_visible:
                     continue
                 best = None
                 for dp, dR, dt, conf, px in dets:
@@ -281,18 +322,57 @@ def check_export(net, path, dummy):
             sys.exit(f"{path}: the ONNX export disagrees with PyTorch ({g.dtype}, {np.abs(w - g).max()})")
 
 
+class OnnxNet:
+    """An exported model run by ONNX Runtime, called as the PyTorch network is."""
+
+    def __init__(self, path):
+        import onnxruntime
+
+        self.session = onnxruntime.InferenceSession(str(path))
+
+    def __call__(self, x):
+        return tuple(torch.from_numpy(o) for o in self.session.run(None, {"input": x.numpy()}))
+
+    def eval(self):
+        pass
+
+    def train(self):
+        pass
+
+
+def reevaluate(path, val_root):
+    """Validate an exported model again with this script's decoding; the sidecar's
+    training.validation is replaced (and the old one kept as validation_before)."""
+    val = BopSet(val_root, "val") if (Path(val_root) / "val").exists() else BopSet(val_root, "train")
+    metrics = evaluate(OnnxNet(path), val)
+    print("validation:", json.dumps(metrics), flush=True)
+    side_path = Path(path).with_suffix(".json")
+    side = json.loads(side_path.read_text())
+    side["training"]["validation_before"] = side["training"].get("validation")
+    side["training"]["validation"] = metrics
+    side_path.write_text(json.dumps(side, indent=1))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--train", required=True, help="BOP dataset folder (cell sim dataset)")
+    ap.add_argument("--train", help="BOP dataset folder (cell sim dataset)")
     ap.add_argument("--val", required=True, help="BOP dataset rendered with other seeds")
     ap.add_argument("--out", required=True, help="output ONNX path; the sidecar is OUT with .json")
+    ap.add_argument("--reevaluate", action="store_true",
+                    help="no training: validate the model at --out again on --val and update its sidecar")
     ap.add_argument("--epochs", type=int, default=20)
     ap.add_argument("--batch", type=int, default=16)
     ap.add_argument("--lr", type=float, default=2e-3)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=os.cpu_count() or 2)
+    ap.add_argument("--val-every", type=int, default=0, help="validate on 100 images every K epochs (0: only at the end)")
     ap.add_argument("--time-limit", type=float, default=0.0, help="stop after this many minutes (0: none)")
     a = ap.parse_args()
+    if a.reevaluate:
+        reevaluate(a.out, a.val)
+        return
+    if not a.train:
+        sys.exit("--train is required unless --reevaluate")
 
     random.seed(a.seed)
     np.random.seed(a.seed)
@@ -318,9 +398,9 @@ def main():
     for epoch in range(a.epochs):
         order = rng.permutation(len(train))
         tot = [0.0, 0.0, 0]
-        for x, seg, off in batches(train, order, a.batch):
-            ps, po = net(x)
-            loss, b, l = loss_fn(ps, po, seg, off)
+        for x, seg, xyz, wgt in batches(train, order, a.batch):
+            ps, px = net(x)
+            loss, b, l = loss_fn(ps, px, seg, xyz, wgt)
             opt.zero_grad()
             loss.backward()
             opt.step()
@@ -331,9 +411,13 @@ def main():
             if a.time_limit and time.time() - t_train > a.time_limit * 60:
                 stop = True
                 break
-        rec = {"epoch": epoch + 1, "bce": tot[0] / max(1, tot[2]), "offset_l1": tot[1] / max(1, tot[2]),
+        rec = {"epoch": epoch + 1, "bce": tot[0] / max(1, tot[2]), "xyz_l1": tot[1] / max(1, tot[2]),
                "minutes": (time.time() - t_train) / 60}
         history.append(rec)
+        if a.val_every and (epoch + 1) % a.val_every == 0 and epoch + 1 < a.epochs:
+            m = evaluate(net, val, limit=100)
+            rec["val100_rate"] = m["rate"]
+            rec["val100_median_mm_deg"] = [m["median_translation_mm"], m["median_rotation_deg"]]
         print(json.dumps(rec), flush=True)
         if stop:
             print("time limit reached", flush=True)
@@ -347,16 +431,19 @@ def main():
     net.eval()
     dummy = torch.zeros(1, 3, train.h, train.w)
     torch.onnx.export(net, dummy, str(out), opset_version=17, dynamo=False,
-                      input_names=["input"], output_names=["seg", "offsets"])
+                      input_names=["input"], output_names=["seg", "coords"])
     sidecar = {
-        "format": "cell learned pose estimate v1",
+        "format": "cell learned pose estimate v2",
         "onnx": out.name,
         "input": {"width": train.w, "height": train.h, "channels": ["gray", "depth", "valid"],
                   "gray": "u8 / 255 - 0.5", "depth_mean_m": DEPTH_MEAN, "depth_span_m": DEPTH_SPAN},
         "camera": {"fx": float(train.K[0][0, 0]), "fy": float(train.K[0][1, 1]),
                    "cx": float(train.K[0][0, 2]), "cy": float(train.K[0][1, 2])},
-        "offset_scale_px": OFFSET_SCALE,
-        "parts": [{"name": n, "keypoints_m": train.kp3d[i].tolist()} for i, n in enumerate(train.names)],
+        "output": "seg; coords = (X_part - centre_m) / (diameter_m / 2)",
+        "stride": STRIDE,
+        "cell_pixel": C,
+        "parts": [{"name": n, "diameter_m": float(train.diameters[i]), "centre_m": train.centres[i].tolist()}
+                  for i, n in enumerate(train.names)],
         "training": {"seed": a.seed, "epochs_run": len(history), "train_images": len(train),
                      "train_dataset": train.info, "val_images": len(val), "val_dataset": val.info,
                      "minutes": train_minutes, "threads": a.threads, "torch": torch.__version__,
