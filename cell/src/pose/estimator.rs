@@ -1,25 +1,28 @@
 //! The learned initial pose estimate: an ONNX network (trained by `training/train_estimator.py`
 //! on `cell sim dataset` images, docs/estimator.md) run with ONNX Runtime through `ort`.
 //!
-//! The network takes the intensity and depth image at its own resolution and gives, per part,
-//! a visible-surface probability and, per output cell, the 2-D offsets to the projections of
-//! nine keypoints of the part (its bounding-box corners and centre). Each connected region of
-//! a part's cells votes for the keypoints (median), and PnP-RANSAC (`calib`) on the nine
-//! pairs, with the capture's own intrinsics (distortion included), gives `T_camera_part`.
+//! The network takes the intensity and depth image at its own resolution and gives, per part
+//! and per output cell, a visible-surface probability and the part-frame 3-D point the cell
+//! sees (its model coordinates, normalised by the part's bounding-box centre and diameter).
+//! Every cell of a connected region of a part is then a 2-D/3-D correspondence, and PnP-RANSAC
+//! (`calib`) over them, with the capture's own intrinsics (distortion included), gives
+//! `T_camera_part`; the region's mean probability is the confidence.
 //!
 //! ONNX Runtime is loaded at run time (`ort`'s `load-dynamic`): `ORT_DYLIB_PATH` when set, else
 //! the library `scripts/onnxruntime` took from the PyPI wheel into `target/onnxruntime/lib`
 //! (found beside the running executable or at the workspace the crate was built in).
 
-use calib::pnp::solve_pnp_ransac;
+use calib::pnp::{solve_pnp_ransac_with, PnpMethod};
 use cell_types::Intrinsics;
 use nalgebra::{Isometry3, Vector3};
 use serde::Deserialize;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, OnceLock};
 
-/// Keypoints per part, as the network predicts them.
-pub const KEYPOINTS: usize = 9;
+/// The sidecar format this runtime decodes.
+pub const FORMAT: &str = "cell learned pose estimate v2";
+/// The outputs this runtime decodes (the sidecar's `output`).
+const OUTPUT: &str = "seg; coords = (X_part - centre_m) / (diameter_m / 2)";
 
 /// Why the estimate could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -46,8 +49,10 @@ pub struct Detection {
     pub confidence: f64,
     /// Output cells in that region.
     pub cells: usize,
-    /// PnP reprojection RMS of the voted keypoints (capture pixels).
+    /// PnP reprojection RMS over the inlier cells (capture pixels).
     pub rms_px: f64,
+    /// Cells that agreed with the pose (PnP-RANSAC inliers).
+    pub inliers: usize,
 }
 
 fn ser_pose<S: serde::Serializer>(p: &Isometry3<f64>, s: S) -> Result<S::Ok, S::Error> {
@@ -65,14 +70,19 @@ struct SidecarInput {
 #[derive(Deserialize)]
 struct SidecarPart {
     name: String,
-    keypoints_m: Vec<[f64; 3]>,
+    diameter_m: f64,
+    centre_m: [f64; 3],
 }
 
 #[derive(Deserialize)]
 struct Sidecar {
     format: String,
     input: SidecarInput,
-    offset_scale_px: f32,
+    output: String,
+    /// Network pixels per output cell.
+    stride: usize,
+    /// Cell (i, j) stands for network pixel (stride · j + cell_pixel, stride · i + cell_pixel).
+    cell_pixel: usize,
     parts: Vec<SidecarPart>,
 }
 
@@ -81,18 +91,22 @@ struct Sidecar {
 pub struct DecodeConfig {
     /// A cell belongs to a part above this probability.
     pub threshold: f32,
-    /// Regions of fewer cells are not detections.
+    /// Regions of fewer cells, or poses fewer cells agree with, are not detections.
     pub min_cells: usize,
-    /// PnP-RANSAC inlier threshold (network pixels; scaled to the capture).
-    pub ransac_px: f64,
+    /// PnP-RANSAC iterations per region.
+    pub iterations: usize,
+    /// PnP-RANSAC inlier threshold as a fraction of the part's apparent size (at least one
+    /// network pixel; scaled to the capture).
+    pub ransac_fraction: f64,
 }
 
 impl Default for DecodeConfig {
     fn default() -> Self {
         DecodeConfig {
             threshold: 0.5,
-            min_cells: 4,
-            ransac_px: 3.0,
+            min_cells: 6,
+            iterations: 200,
+            ransac_fraction: 0.05,
         }
     }
 }
@@ -105,8 +119,10 @@ pub struct Estimator {
     height: usize,
     depth_mean: f32,
     depth_span: f32,
-    offset_scale: f32,
-    parts: Vec<(String, Vec<Vector3<f64>>)>,
+    stride: usize,
+    cell_pixel: usize,
+    /// Per part: name, diameter (m), bounding-box centre (m, part frame).
+    parts: Vec<(String, f64, Vector3<f64>)>,
     pub decode: DecodeConfig,
 }
 
@@ -180,13 +196,16 @@ impl Estimator {
             .map_err(|e| model_err(&side_path, format!("cannot read the model's sidecar: {e}")))?;
         let side: Sidecar = serde_json::from_str(&text)
             .map_err(|e| model_err(&side_path, format!("not a model sidecar: {e}")))?;
-        if side.format != "cell learned pose estimate v1" {
+        if side.format != FORMAT {
             return Err(model_err(
                 &side_path,
-                format!(
-                    "format `{}` is not `cell learned pose estimate v1`",
-                    side.format
-                ),
+                format!("format `{}` is not `{FORMAT}`", side.format),
+            ));
+        }
+        if side.output != OUTPUT {
+            return Err(model_err(
+                &side_path,
+                format!("output `{}` is not `{OUTPUT}`", side.output),
             ));
         }
         if side.parts.is_empty() || side.input.width == 0 || side.input.height == 0 {
@@ -195,29 +214,31 @@ impl Estimator {
                 "no parts or an empty input size".into(),
             ));
         }
-        if !(side.offset_scale_px > 0.0 && side.input.depth_span_m > 0.0) {
+        if side.input.depth_span_m <= 0.0
+            || side.stride == 0
+            || !side.input.width.is_multiple_of(side.stride)
+            || !side.input.height.is_multiple_of(side.stride)
+            || side.cell_pixel >= side.stride
+        {
             return Err(model_err(
                 &side_path,
-                "offset_scale_px and depth_span_m must be positive".into(),
+                "depth_span_m must be positive, stride must divide the input size and cell_pixel be below it".into(),
             ));
         }
         let mut parts = Vec::new();
         for p in &side.parts {
-            if p.keypoints_m.len() != KEYPOINTS
-                || p.keypoints_m.iter().flatten().any(|v| !v.is_finite())
+            if p.centre_m.iter().any(|v| !v.is_finite())
+                || !(p.diameter_m.is_finite() && p.diameter_m > 0.0)
             {
                 return Err(model_err(
                     &side_path,
                     format!(
-                        "part `{}`: keypoints_m must be {KEYPOINTS} finite points",
+                        "part `{}`: centre_m must be finite and diameter_m positive",
                         p.name
                     ),
                 ));
             }
-            parts.push((
-                p.name.clone(),
-                p.keypoints_m.iter().map(|k| Vector3::from(*k)).collect(),
-            ));
+            parts.push((p.name.clone(), p.diameter_m, Vector3::from(p.centre_m)));
         }
         if !onnx.is_file() {
             return Err(model_err(onnx, "no such model file".into()));
@@ -232,7 +253,7 @@ impl Estimator {
             return Err(model_err(
                 onnx,
                 format!(
-                    "expected 1 input and 2 outputs (seg, offsets), found {} and {}",
+                    "expected 1 input and 2 outputs (seg, coords), found {} and {}",
                     session.inputs().len(),
                     session.outputs().len()
                 ),
@@ -245,7 +266,8 @@ impl Estimator {
             height: side.input.height,
             depth_mean: side.input.depth_mean_m,
             depth_span: side.input.depth_span_m,
-            offset_scale: side.offset_scale_px,
+            stride: side.stride,
+            cell_pixel: side.cell_pixel,
             parts,
             decode: DecodeConfig::default(),
         })
@@ -253,7 +275,7 @@ impl Estimator {
 
     /// The parts this model knows.
     pub fn parts(&self) -> impl Iterator<Item = &str> {
-        self.parts.iter().map(|(n, _)| n.as_str())
+        self.parts.iter().map(|(n, _, _)| n.as_str())
     }
 
     /// Capture pixels per network pixel for a `width × height` capture.
@@ -324,6 +346,20 @@ impl Estimator {
         }
         let f = self.factor(width, height)?;
         let x = self.input(intensity, depth, width, f);
+        // The measured depth at each cell's own network pixel, as training read it.
+        let c = self.cell_pixel;
+        let (w, h) = (self.width, self.height);
+        let gw_in = w / self.stride;
+        let cell_depth = (0..(h / self.stride) * (w / self.stride))
+            .map(|cell| {
+                let k = (cell / gw_in * self.stride + c) * w + cell % gw_in * self.stride + c;
+                if x[2 * w * h + k] > 0.0 {
+                    x[w * h + k] * self.depth_span + self.depth_mean
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         let tensor = ort::value::Tensor::from_array(([1usize, 3, self.height, self.width], x))
             .map_err(|e| EstimatorError::Runtime(e.to_string()))?;
         let mut session = self
@@ -348,11 +384,10 @@ impl Estimator {
         }
         let (gh, gw) = (seg_shape[2] as usize, seg_shape[3] as usize);
         if seg_shape[1] as usize != p
-            || off_shape[1] as usize != p * KEYPOINTS * 2
+            || off_shape[1] as usize != p * 3
             || (off_shape[2] as usize, off_shape[3] as usize) != (gh, gw)
-            || gh == 0
-            || !self.height.is_multiple_of(gh)
-            || self.width / gw != self.height / gh
+            || gh * self.stride != self.height
+            || gw * self.stride != self.width
         {
             return Err(EstimatorError::Model {
                 path: self.path.clone(),
@@ -363,10 +398,11 @@ impl Estimator {
         }
         Ok(Inference {
             seg: seg.to_vec(),
-            offsets: off.to_vec(),
+            coords: off.to_vec(),
+            cell_depth,
             gh,
             gw,
-            stride: self.height / gh,
+            stride: self.stride,
             factor: f,
         })
     }
@@ -382,37 +418,65 @@ impl Estimator {
     ) -> Result<Vec<Detection>, EstimatorError> {
         let inf = self.infer(intensity, depth, width, height)?;
         let (gh, gw, f) = (inf.gh, inf.gw, inf.factor);
-        let (seg, off) = (&inf.seg, &inf.offsets);
-        let grid = Grid {
-            gh,
-            gw,
-            stride: inf.stride,
-            factor: f,
-            offset_scale: self.offset_scale,
-        };
+        // The network's focal length (pixels): the capture's, at the network's resolution.
+        let fx_net = k.fx / f as f64;
         let mut found = Vec::new();
-        for (pi, (name, kp3d)) in self.parts.iter().enumerate() {
-            let prob = &seg[pi * gh * gw..(pi + 1) * gh * gw];
+        for (pi, (name, diameter, centre)) in self.parts.iter().enumerate() {
+            let prob = &inf.seg[pi * gh * gw..(pi + 1) * gh * gw];
+            let coords = &inf.coords[pi * 3 * gh * gw..(pi + 1) * 3 * gh * gw];
             for region in regions(prob, gw, gh, self.decode.threshold) {
                 if region.len() < self.decode.min_cells {
                     continue;
                 }
-                let offsets =
-                    &off[pi * KEYPOINTS * 2 * gh * gw..(pi + 1) * KEYPOINTS * 2 * gh * gw];
-                let px = grid.vote(&region, offsets);
-                let Ok(r) =
-                    solve_pnp_ransac(k, kp3d, &px, self.decode.ransac_px * f as f64, 100, 7)
-                else {
+                let Some(size) = apparent_size(fx_net, *diameter, &region, &inf.cell_depth) else {
                     continue;
+                };
+                let (obj, px) =
+                    inf.correspondences(&region, coords, *diameter, centre, self.cell_pixel);
+                let ransac_px = (self.decode.ransac_fraction * size).max(1.0) * f as f64;
+                let Ok(r) = solve_pnp_ransac_with(
+                    k,
+                    &obj,
+                    &px,
+                    ransac_px,
+                    self.decode.iterations,
+                    7,
+                    PnpMethod::Sqpnp,
+                ) else {
+                    continue;
+                };
+                if r.inliers.len() < self.decode.min_cells {
+                    continue;
+                }
+                // The regressed model points are pulled toward the part's centre where the
+                // network is unsure, which PnP reads as a smaller part farther away. The
+                // inliers' measured depths fix that: the rigid fit of their camera points to
+                // their model points (as training validated it).
+                let (model, camera): (Vec<Vector3<f64>>, Vec<Vector3<f64>>) = r
+                    .inliers
+                    .iter()
+                    .filter_map(|&i| {
+                        let z = inf.cell_depth[region[i]] as f64;
+                        (z > 0.0).then(|| {
+                            let (x, y) = k.undistort_pixel(px[i][0], px[i][1]);
+                            (obj[i], Vector3::new(x * z, y * z, z))
+                        })
+                    })
+                    .unzip();
+                let t_camera_part = if model.len() >= self.decode.min_cells {
+                    rigid_fit(&model, &camera).unwrap_or(r.t_camera_target)
+                } else {
+                    r.t_camera_target
                 };
                 let confidence =
                     region.iter().map(|&c| prob[c] as f64).sum::<f64>() / region.len() as f64;
                 found.push(Detection {
                     part: name.clone(),
-                    t_camera_part: r.t_camera_target,
+                    t_camera_part,
                     confidence,
                     cells: region.len(),
                     rms_px: r.rms_px,
+                    inliers: r.inliers.len(),
                 });
             }
         }
@@ -426,8 +490,11 @@ impl Estimator {
 pub struct Inference {
     /// Per part (model order), `gh × gw` surface probabilities.
     pub seg: Vec<f32>,
-    /// Per part, per keypoint, x then y: `gh × gw` offsets (units of the offset scale).
-    pub offsets: Vec<f32>,
+    /// Per part, x, y and z planes of `gh × gw` normalised model coordinates:
+    /// `(X_part − centre) / (diameter / 2)`.
+    pub coords: Vec<f32>,
+    /// `gh × gw` measured depths (m) at the cells' own network pixels; 0 where none.
+    pub cell_depth: Vec<f32>,
     pub gh: usize,
     pub gw: usize,
     /// Network pixels per output cell.
@@ -436,43 +503,71 @@ pub struct Inference {
     pub factor: usize,
 }
 
-/// The output grid's geometry.
-struct Grid {
-    gh: usize,
-    gw: usize,
-    /// Network pixels per cell.
-    stride: usize,
-    /// Capture pixels per network pixel.
-    factor: usize,
-    offset_scale: f32,
+impl Inference {
+    /// A region's 2-D/3-D pairs: each cell's model point (m, part frame) from its predicted
+    /// coordinates (`coords`: one part's three planes), and the capture pixel it stands for,
+    /// network pixel `(stride · j + cell_pixel, stride · i + cell_pixel)` moved to the capture:
+    /// `(u + 0.5) · factor − 0.5`.
+    fn correspondences(
+        &self,
+        region: &[usize],
+        coords: &[f32],
+        diameter: f64,
+        centre: &Vector3<f64>,
+        cell_pixel: usize,
+    ) -> (Vec<Vector3<f64>>, Vec<[f64; 2]>) {
+        let n = self.gh * self.gw;
+        let half = 0.5 * diameter;
+        let f = self.factor as f64;
+        let capture =
+            |cell_index: usize| ((cell_index * self.stride + cell_pixel) as f64 + 0.5) * f - 0.5;
+        region
+            .iter()
+            .map(|&c| {
+                let x = Vector3::new(
+                    coords[c] as f64,
+                    coords[n + c] as f64,
+                    coords[2 * n + c] as f64,
+                );
+                (
+                    centre + x * half,
+                    [capture(c % self.gw), capture(c / self.gw)],
+                )
+            })
+            .unzip()
+    }
 }
 
-impl Grid {
-    /// The keypoints (capture pixels) a region votes for: per keypoint, the median over its
-    /// cells of cell centre + predicted offset, in x and in y.
-    fn vote(&self, region: &[usize], offsets: &[f32]) -> Vec<[f64; 2]> {
-        let n = self.gh * self.gw;
-        let c = (self.stride as f64 - 1.0) / 2.0;
-        (0..KEYPOINTS)
-            .map(|k| {
-                let mut xs = Vec::with_capacity(region.len());
-                let mut ys = Vec::with_capacity(region.len());
-                for &cell in region {
-                    let (i, j) = (cell / self.gw, cell % self.gw);
-                    let dx = offsets[(2 * k) * n + cell] * self.offset_scale;
-                    let dy = offsets[(2 * k + 1) * n + cell] * self.offset_scale;
-                    xs.push(j as f64 * self.stride as f64 + c + dx as f64);
-                    ys.push(i as f64 * self.stride as f64 + c + dy as f64);
-                }
-                // Network pixel centre → capture pixel: (u + 0.5) · f − 0.5.
-                let f = self.factor as f64;
-                [
-                    (median(&mut xs) + 0.5) * f - 0.5,
-                    (median(&mut ys) + 0.5) * f - 0.5,
-                ]
-            })
-            .collect()
+/// `T` minimising `Σ |T · model − camera|²` (Kabsch); None when the points do not fix a
+/// rotation.
+fn rigid_fit(model: &[Vector3<f64>], camera: &[Vector3<f64>]) -> Option<Isometry3<f64>> {
+    let n = model.len() as f64;
+    let mm = model.iter().sum::<Vector3<f64>>() / n;
+    let mc = camera.iter().sum::<Vector3<f64>>() / n;
+    let h: nalgebra::Matrix3<f64> = model
+        .iter()
+        .zip(camera)
+        .map(|(p, q)| (q - mc) * (p - mm).transpose())
+        .sum();
+    let r = crate::pose::icp::kabsch_rotation(&h)?;
+    let rot = nalgebra::UnitQuaternion::from_matrix(&r);
+    let t = mc - rot * mm;
+    Some(Isometry3::from_parts(t.into(), rot))
+}
+
+/// `fx · diameter / z` (network pixels), `z` the median measured depth over the region's
+/// cells: the part's size in the image. None when no cell has a depth.
+fn apparent_size(fx: f64, diameter: f64, region: &[usize], cell_depth: &[f32]) -> Option<f64> {
+    let mut z: Vec<f64> = region
+        .iter()
+        .map(|&c| cell_depth[c] as f64)
+        .filter(|z| *z > 0.0)
+        .collect();
+    if z.is_empty() {
+        return None;
     }
+    // numpy's median, as training computed it: the mean of the two middle values of an even count
+    Some(fx * diameter / median(&mut z))
 }
 
 fn median(v: &mut [f64]) -> f64 {
@@ -540,33 +635,62 @@ mod tests {
     }
 
     #[test]
-    fn votes_are_medians_moved_to_capture_pixels() {
-        let grid = Grid {
-            gh: 1,
-            gw: 3,
+    fn correspondences_are_model_points_at_the_cells_capture_pixels() {
+        // 2 × 3 cells, stride 4, cell pixel 2, 16 capture pixels per network pixel
+        let (gh, gw) = (2, 3);
+        let n = gh * gw;
+        let mut coords = vec![0f32; 3 * n];
+        // cell (1, 2): x = 0.5, y = −1, z = 0.25 (normalised)
+        coords[5] = 0.5;
+        coords[n + 5] = -1.0;
+        coords[2 * n + 5] = 0.25;
+        let inf = Inference {
+            seg: vec![1.0; n],
+            coords,
+            cell_depth: vec![1.0; n],
+            gh,
+            gw,
             stride: 4,
-            factor: 8,
-            offset_scale: 32.0,
+            factor: 16,
         };
-        // Keypoint 0 at network pixel (20, 5) from all three cells but one outlier.
-        let mut off = vec![0f32; KEYPOINTS * 2 * 3];
-        let centres = [1.5f32, 5.5, 9.5];
-        for (cell, &cx) in centres.iter().enumerate() {
-            off[cell] = (20.0 - cx) / 32.0;
-            off[3 + cell] = (5.0 - 1.5) / 32.0;
-        }
-        off[2] = 10.0; // outlier in x
-        let v = grid.vote(&[0, 1, 2], &off);
-        let x_net = 20.0;
+        let centre = Vector3::new(0.1, 0.2, 0.3);
+        let (obj, px) = inf.correspondences(&[5, 0], &inf.coords, 0.4, &centre, 2);
+        // X = centre + coords · diameter / 2
         assert!(
-            (v[0][0] - ((x_net + 0.5) * 8.0 - 0.5)).abs() < 1e-4,
+            (obj[0] - Vector3::new(0.2, 0.0, 0.35)).norm() < 1e-9,
             "{:?}",
-            v[0]
+            obj[0]
         );
-        assert!(
-            (v[0][1] - ((5.0 + 0.5) * 8.0 - 0.5)).abs() < 1e-4,
-            "{:?}",
-            v[0]
-        );
+        assert!((obj[1] - centre).norm() < 1e-12);
+        // network pixel (4·2 + 2, 4·1 + 2) = (10, 6) → capture ((10.5)·16 − 0.5, 6.5·16 − 0.5)
+        assert_eq!(px[0], [167.5, 103.5]);
+        assert_eq!(px[1], [39.5, 39.5]);
+    }
+
+    #[test]
+    fn rigid_fit_recovers_a_pose_exactly() {
+        let t = Isometry3::new(Vector3::new(0.1, -0.2, 0.9), Vector3::new(0.3, -0.5, 1.2));
+        let model: Vec<Vector3<f64>> = (0..10)
+            .map(|i| {
+                let a = i as f64;
+                Vector3::new(a.sin() * 0.2, (1.7 * a).cos() * 0.1, 0.05 * a)
+            })
+            .collect();
+        let camera: Vec<Vector3<f64>> = model
+            .iter()
+            .map(|p| (t * nalgebra::Point3::from(*p)).coords)
+            .collect();
+        let got = rigid_fit(&model, &camera).unwrap();
+        assert!((got.translation.vector - t.translation.vector).norm() < 1e-12);
+        assert!(got.rotation.angle_to(&t.rotation) < 1e-12);
+    }
+
+    #[test]
+    fn apparent_size_takes_the_median_measured_depth() {
+        // depths 1, 2, 4 and one missing: the median of the measured ones is 2
+        let depth = [1.0f32, 0.0, 4.0, 2.0];
+        let s = apparent_size(100.0, 0.5, &[0, 1, 2, 3], &depth).unwrap();
+        assert!((s - 25.0).abs() < 1e-12, "{s}");
+        assert_eq!(apparent_size(100.0, 0.5, &[1], &depth), None);
     }
 }

@@ -286,6 +286,7 @@ fn setup(desc: &CellDescription, cfg: &DatasetConfig) -> Result<Setup, DatasetEr
 }
 
 /// One part instance in one image.
+#[derive(Clone, Debug)]
 pub struct Placed {
     pub obj_id: u32,
     pub part: String,
