@@ -80,6 +80,7 @@ fn the_door_larger_than_the_view_is_found_within_the_bar() {
             Some(&capture.intrinsics),
             &t_base_camera,
             Some(CROP),
+            None,
         )
         .unwrap_or_else(|e| panic!("frame {frame}: door not located: {e:?}"));
         let (dt, dr) = pose_error(found.t_base_part.iso(), &t_base_part);

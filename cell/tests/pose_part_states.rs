@@ -54,6 +54,7 @@ fn locate_box_in(cell: &CellDescription, state: &str) -> (Located, Isometry3<f64
         Some(&capture.intrinsics),
         &t_base_camera,
         Some(CROP),
+        None,
     )
     .unwrap_or_else(|e| panic!("box ({state}) not located: {e:?}"));
     eprintln!(

@@ -851,6 +851,13 @@ mod tests {
             hypotheses: 1,
             scene_points: 1000,
             state: None,
+            initial: crate::jobs::localize::Initial {
+                source: "global registration",
+                fallback: None,
+                t_base_part: None,
+                confidence: None,
+                estimate_ms: None,
+            },
         })
         .unwrap();
         let mut r = PartResult::new("box", "p", truth, None);

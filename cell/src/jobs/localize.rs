@@ -1,7 +1,10 @@
 //! The localize stage: the captured cloud moved into the robot's `base_link` frame through the
-//! calibration (`T_base_camera`), cropped to the job's work volume, and the part found in it by
-//! global registration and its ICP layers (`crate::pose::localize`).
+//! calibration (`T_base_camera`), cropped to the job's work volume, and the part found in it:
+//! from the learned estimate when the part has a model (`[[parts]] estimator`), refined by its
+//! ICP layers and verified; by global registration when it has none, or when the estimate
+//! finds nothing or is not verified (`crate::pose::localize`).
 
+use crate::pose::estimator::{Estimator, EstimatorError};
 use crate::pose::filter::CropBox;
 use crate::pose::icp::{default_layers, Layer, Method};
 use crate::pose::io;
@@ -120,6 +123,62 @@ pub struct Located {
     /// and the score of each state.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub state: Option<StateReport>,
+    /// Where the refinement started from.
+    pub initial: Initial,
+}
+
+/// The start of a localization: the learned estimate, or global registration.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Initial {
+    /// `learned estimate` or `global registration`.
+    pub source: &'static str,
+    /// For a part with a model: why global registration ran instead (nothing detected in the
+    /// work volume, the estimate not verified after ICP, a capture the model does not fit).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fallback: Option<String>,
+    /// The estimate, `T_base_part`, and its confidence, when the model detected the part.
+    #[serde(rename = "T_base_part", skip_serializing_if = "Option::is_none")]
+    pub t_base_part: Option<cell_types::Pose>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub confidence: Option<f64>,
+    /// Time the estimate took (inference and decoding), ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub estimate_ms: Option<f64>,
+}
+
+impl Initial {
+    fn global() -> Initial {
+        Initial {
+            source: "global registration",
+            fallback: None,
+            t_base_part: None,
+            confidence: None,
+            estimate_ms: None,
+        }
+    }
+}
+
+/// The learned estimate's inputs for one capture: the part's model and the capture's
+/// intensity, pixel-aligned with the ordered cloud (one byte per pixel).
+#[derive(Clone, Copy)]
+pub struct EstimateInput<'a> {
+    pub estimator: &'a Estimator,
+    pub intensity: &'a [u8],
+}
+
+/// Intensity from an image of 1 (as is) or 3 channels (their mean), one byte per pixel.
+pub fn intensity_of(channels: u8, data: &[u8]) -> Result<std::borrow::Cow<'_, [u8]>, String> {
+    match channels {
+        1 => Ok(std::borrow::Cow::Borrowed(data)),
+        3 => Ok(std::borrow::Cow::Owned(
+            data.chunks_exact(3)
+                .map(|c| ((c[0] as u16 + c[1] as u16 + c[2] as u16) / 3) as u8)
+                .collect(),
+        )),
+        n => Err(format!(
+            "an image of {n} channels (the estimator reads 1 or 3)"
+        )),
+    }
 }
 
 /// Why the part was not located.
@@ -154,16 +213,96 @@ pub fn prepare_capture(
     prepare_scene(&base_cloud, &cfg).map_err(|e| NotLocated::EmptyScene(e.to_string()))
 }
 
-/// Localize `part` by global registration in the scene of [`prepare_capture`].
+/// The learned estimate of `part`'s pose, `T_base_part`, in a capture: the detection of the
+/// part with the highest confidence whose origin lies in `crop` (grown by a tenth of the
+/// part's diameter: the estimate is rough). `Err` says why there is none; a model or runtime
+/// failure is `NotLocated::Error`.
+fn learned_estimate(
+    part: &Part,
+    input: &EstimateInput,
+    cloud: &PointCloud,
+    intrinsics: &Intrinsics,
+    t_base_camera: &Isometry3<f64>,
+    crop: Option<([f64; 3], [f64; 3])>,
+) -> Result<Result<(Isometry3<f64>, f64), String>, NotLocated> {
+    let (w, h) = (cloud.width, cloud.height);
+    if cloud.points.len() != w * h || input.intensity.len() != w * h || h < 2 {
+        return Ok(Err(format!(
+            "the capture is not an ordered {w}×{h} cloud with an image of as many pixels"
+        )));
+    }
+    let depth: Vec<f32> = cloud.points.iter().map(|p| p[2]).collect();
+    let found = match input
+        .estimator
+        .detect(input.intensity, &depth, w, h, intrinsics)
+    {
+        Ok(d) => d,
+        Err(EstimatorError::Input(m)) => return Ok(Err(m)),
+        Err(e) => return Err(NotLocated::Error(e.to_string())),
+    };
+    let grow = 0.1 * part.diameter();
+    let inside = |t: &Isometry3<f64>| {
+        crop.is_none_or(|(lo, hi)| {
+            (0..3).all(|k| {
+                let v = t.translation.vector[k];
+                v >= lo[k] - grow && v <= hi[k] + grow
+            })
+        })
+    };
+    // detect sorts by confidence, highest first
+    Ok(found
+        .iter()
+        .filter(|d| d.part == part.name)
+        .map(|d| (t_base_camera * d.t_camera_part, d.confidence))
+        .find(|(t, _)| inside(t))
+        .ok_or_else(|| format!("the model detected no `{}` in the work volume", part.name)))
+}
+
+/// Localize `part` in the scene of [`prepare_capture`]: from the learned estimate when
+/// `estimate` is given (its ICP layers and verification from there), by global registration
+/// when it is not, or when the estimate finds nothing or is not verified.
 pub fn locate(
     part: &Part,
     cloud: &PointCloud,
     intrinsics: Option<&Intrinsics>,
     t_base_camera: &Isometry3<f64>,
     crop: Option<([f64; 3], [f64; 3])>,
+    estimate: Option<EstimateInput>,
 ) -> Result<Located, NotLocated> {
     let scene = prepare_capture(part, cloud, intrinsics, t_base_camera, crop)?;
-    let loc = localize(part, &scene, None).map_err(|e| NotLocated::Error(e.to_string()))?;
+    let mut initial = Initial::global();
+    let mut from_estimate = None;
+    if let Some(input) = &estimate {
+        let t = std::time::Instant::now();
+        let est = match intrinsics {
+            Some(k) => learned_estimate(part, input, cloud, k, t_base_camera, crop)?,
+            None => Err("the capture has no intrinsics".to_string()),
+        };
+        initial.estimate_ms = Some(t.elapsed().as_secs_f64() * 1e3);
+        match est {
+            Ok((t_base_part, confidence)) => {
+                initial.t_base_part = Some(cell_types::Pose(t_base_part));
+                initial.confidence = Some(confidence);
+                let loc = localize(part, &scene, Some(&t_base_part))
+                    .map_err(|e| NotLocated::Error(e.to_string()))?;
+                match loc.verdict {
+                    Verdict::Found => {
+                        initial.source = "learned estimate";
+                        from_estimate = Some(loc);
+                    }
+                    Verdict::NotFound { reason } | Verdict::Ambiguous { reason } => {
+                        initial.fallback =
+                            Some(format!("the estimate was not verified after ICP: {reason}"))
+                    }
+                }
+            }
+            Err(why) => initial.fallback = Some(why),
+        }
+    }
+    let loc = match from_estimate {
+        Some(l) => l,
+        None => localize(part, &scene, None).map_err(|e| NotLocated::Error(e.to_string()))?,
+    };
     match loc.verdict {
         Verdict::Found => Ok(Located {
             state: part
@@ -177,6 +316,7 @@ pub fn locate(
             coverage: loc.score.coverage,
             hypotheses: loc.hypotheses,
             scene_points: scene.cloud.len(),
+            initial,
         }),
         Verdict::NotFound { reason } => Err(NotLocated::NotFound(reason)),
         Verdict::Ambiguous { reason } => Err(NotLocated::Ambiguous(reason)),

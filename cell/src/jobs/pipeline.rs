@@ -10,7 +10,7 @@
 
 use super::execute::{self, Execution};
 use super::journal::{Event, Journal};
-use super::localize::{locate, Located, NotLocated};
+use super::localize::{intensity_of, locate, EstimateInput, Located, NotLocated};
 use super::runtime::CellRuntime;
 use crate::pose::state::StateVerdict;
 use cell_types::cell::{CellDescription, Mount};
@@ -775,15 +775,32 @@ async fn stages<P: FnMut(&Progress)>(
 
         run.start(Stage::Localize)?;
         let model = rt.part_model(part).map_err(JobError::Program)?;
+        let estimator = rt.part_estimator(part).map_err(JobError::Program)?;
         let frame = cap.frame.clone();
         let crop = req.crop.map(|c| ([c[0], c[1], c[2]], [c[3], c[4], c[5]]));
         let res = tokio::task::spawn_blocking(move || {
+            let intensity = match &estimator {
+                Some(_) => Some(
+                    intensity_of(frame.image.channels, &frame.image.data)
+                        .map_err(NotLocated::Error)?,
+                ),
+                None => None,
+            };
+            let estimate =
+                estimator
+                    .as_deref()
+                    .zip(intensity.as_deref())
+                    .map(|(estimator, intensity)| EstimateInput {
+                        estimator,
+                        intensity,
+                    });
             locate(
                 &model,
                 &frame.cloud,
                 Some(&frame.intrinsics),
                 &t_base_camera,
                 crop,
+                estimate,
             )
         })
         .await

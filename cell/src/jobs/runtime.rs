@@ -168,6 +168,9 @@ pub struct CellRuntime {
     /// Localization models by part name, built on first use (sampling a mesh and its feature
     /// table takes a while; the parts do not change while the cell runs).
     parts: std::sync::Mutex<BTreeMap<String, Arc<crate::pose::localize::Part>>>,
+    /// Learned estimators by model file, loaded on first use (one model may serve several
+    /// parts).
+    estimators: std::sync::Mutex<BTreeMap<PathBuf, Arc<crate::pose::estimator::Estimator>>>,
     /// Held by the running job: one motion job at a time.
     pub(crate) motion_lock: tokio::sync::Mutex<()>,
 }
@@ -193,6 +196,7 @@ impl CellRuntime {
             calibration,
             limits,
             parts: Default::default(),
+            estimators: Default::default(),
             motion_lock: tokio::sync::Mutex::new(()),
         }
     }
@@ -213,5 +217,45 @@ impl CellRuntime {
             .map_err(|_| "part cache lock poisoned".to_string())?
             .insert(part.to_string(), built.clone());
         Ok(built)
+    }
+
+    /// The learned estimator `[[parts]] estimator` names for `part` (cached), None when the
+    /// part has none. A model that cannot be loaded, or that does not know the part, is an
+    /// error naming the file.
+    pub fn part_estimator(
+        &self,
+        part: &str,
+    ) -> Result<Option<Arc<crate::pose::estimator::Estimator>>, String> {
+        let Some(path) = self.cell.part(part).and_then(|p| p.estimator.clone()) else {
+            return Ok(None);
+        };
+        let lock_err = || "estimator cache lock poisoned".to_string();
+        let cached = self
+            .estimators
+            .lock()
+            .map_err(|_| lock_err())?
+            .get(&path)
+            .cloned();
+        let est = match cached {
+            Some(e) => e,
+            None => {
+                let e = Arc::new(
+                    crate::pose::estimator::Estimator::load(&path).map_err(|e| e.to_string())?,
+                );
+                self.estimators
+                    .lock()
+                    .map_err(|_| lock_err())?
+                    .insert(path.clone(), e.clone());
+                e
+            }
+        };
+        if !est.parts().any(|p| p == part) {
+            return Err(format!(
+                "{}: parts.{part}.estimator: the model does not know part `{part}` (it knows: {})",
+                path.display(),
+                est.parts().collect::<Vec<_>>().join(", ")
+            ));
+        }
+        Ok(Some(est))
     }
 }
