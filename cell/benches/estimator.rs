@@ -1,0 +1,254 @@
+//! The learned initial estimate against issue 8's bars, and the whole localization from it
+//! against the model-free path (global registration), on scenes rendered by
+//! `sim::dataset::Generator` at the structured-light sensor's full resolution (1280 × 1024),
+//! with seeds never used in training (100), validation (900) or the tests (5000, 6000):
+//! image *i* of seed 7000.
+//!
+//! Counted: every placed part with at least half of its silhouette visible in the image and
+//! at least 6 400 visible pixels (BOP counts a target from a tenth; the other figures are
+//! printed for that population too). Per instance:
+//! - the estimate: the part's detection of highest confidence; its error against the truth at
+//!   the part's origin and ADD-S (mean closest-point distance of the model under the two poses);
+//! - the job's localize stage (`cell::jobs::localize::locate`) with the estimate (ICP layers,
+//!   verification, global registration as its fallback) and without it (global registration),
+//!   both timed from the capture's cloud (scene preparation included) in a work volume about
+//!   the part's placement region, as a job crops it.
+//!
+//! `cargo bench --workspace --locked --bench estimator` (`ESTIMATOR_BENCH_SCENES`, default
+//! 200; `ESTIMATOR_MODEL`, default `assets/models/estimator.onnx`).
+
+use cell::jobs::localize::{build_part, locate, EstimateInput, Located};
+use cell::pose::estimator::Estimator;
+use cell::pose::metrics::{add_s, pose_error};
+use cell_types::cell::CellDescription;
+use nalgebra::Isometry3;
+use sim::dataset::{placement_spread, DatasetConfig, Generator};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+const SEED: u64 = 7000;
+
+struct Row {
+    part: String,
+    visib_fract: f64,
+    /// Estimate error (mm, deg) and ADD-S (fraction of the diameter); None: not detected.
+    initial: Option<(f64, f64, f64)>,
+    /// Localize stage from the estimate: error (mm, deg), seconds, whether the estimate was
+    /// used (not the fallback); None: not located.
+    learned: Option<(f64, f64, f64, bool)>,
+    learned_s: f64,
+    /// Localize stage by global registration: error (mm, deg); seconds.
+    global: Option<(f64, f64)>,
+    global_s: f64,
+}
+
+fn pct(n: usize, of: usize) -> String {
+    format!("{n}/{of} ({:.1} %)", 100.0 * n as f64 / of.max(1) as f64)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+fn error(
+    found: &Result<Located, cell::jobs::localize::NotLocated>,
+    truth: &Isometry3<f64>,
+) -> Option<(f64, f64)> {
+    found.as_ref().ok().map(|l| {
+        let (m, r) = pose_error(l.t_base_part.iso(), truth);
+        (m * 1e3, r.to_degrees())
+    })
+}
+
+fn main() {
+    let scenes: usize = std::env::var("ESTIMATOR_BENCH_SCENES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(200);
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let model = std::env::var_os("ESTIMATOR_MODEL")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| root.join("assets/models/estimator.onnx"));
+    let cell = CellDescription::load(&root.join("assets/cell/cell.toml")).unwrap();
+    let est = Estimator::load(&model).unwrap_or_else(|e| panic!("{e}"));
+    let gen = Generator::new(
+        &cell,
+        &DatasetConfig {
+            scenes,
+            seed: SEED,
+            scale: 1.0,
+            ..DatasetConfig::default()
+        },
+    )
+    .unwrap();
+    let names: Vec<String> = est.parts().map(String::from).collect();
+    let parts: Vec<_> = names
+        .iter()
+        .map(|n| build_part(&cell, n).unwrap())
+        .collect();
+    // Work volumes: the dataset's placement region of each part, grown by its radius and a
+    // margin, from 5 cm under its placement height to a diameter above.
+    let crops: Vec<([f64; 3], [f64; 3])> = parts
+        .iter()
+        .map(|p| {
+            let pl = cell
+                .sim
+                .as_ref()
+                .and_then(|s| s.part_placement.iter().find(|q| q.part == p.name))
+                .expect("every part has a [sim] placement");
+            let c = pl.around.iso().translation.vector;
+            let grow = 0.5 * p.diameter() + 0.05;
+            let sx = placement_spread(pl.spread.translation[0]) + grow;
+            let sy = placement_spread(pl.spread.translation[1]) + grow;
+            (
+                [c.x - sx, c.y - sy, c.z - 0.05],
+                [c.x + sx, c.y + sy, c.z + p.diameter()],
+            )
+        })
+        .collect();
+    // ADD-S on a fixed subsample of each model (every k-th point, about 2000).
+    let samples: Vec<Vec<[f32; 3]>> = parts
+        .iter()
+        .map(|p| {
+            let k = (p.model.points.len() / 2000).max(1);
+            p.model.points.iter().step_by(k).copied().collect()
+        })
+        .collect();
+
+    let mut rows = Vec::new();
+    let mut detect_ms = Vec::new();
+    let t_all = Instant::now();
+    for i in 0..scenes {
+        let im = gen.image(i);
+        let c = &im.capture;
+        let (w, h) = (c.width as usize, c.height as usize);
+        let t = Instant::now();
+        let dets = est
+            .detect(&c.intensity, &c.depth, w, h, &c.intrinsics)
+            .unwrap_or_else(|e| panic!("{e}"));
+        detect_ms.push(t.elapsed().as_secs_f64() * 1e3);
+        for pl in &im.placed {
+            let visible = pl.mask_visib.iter().filter(|&&m| m).count();
+            let silhouette = pl.mask.iter().filter(|&&m| m).count();
+            let visib_fract = visible as f64 / silhouette.max(1) as f64;
+            if visib_fract < 0.1 || visible < 6400 {
+                continue;
+            }
+            let pi = names.iter().position(|n| *n == pl.part).unwrap();
+            let part = &parts[pi];
+            let t_base_part = im.t_base_camera * pl.t_camera_part;
+            let initial = dets.iter().find(|d| d.part == pl.part).map(|d| {
+                let (m, r) = pose_error(&d.t_camera_part, &pl.t_camera_part);
+                let adds = add_s(&d.t_camera_part, &pl.t_camera_part, &samples[pi]);
+                (m * 1e3, r.to_degrees(), adds / part.diameter())
+            });
+            let t = Instant::now();
+            let learned = locate(
+                part,
+                &c.cloud,
+                Some(&c.intrinsics),
+                &im.t_base_camera,
+                Some(crops[pi]),
+                Some(EstimateInput {
+                    estimator: &est,
+                    intensity: &c.intensity,
+                }),
+            );
+            let learned_s = t.elapsed().as_secs_f64();
+            let used = learned
+                .as_ref()
+                .is_ok_and(|l| l.initial.source == "learned estimate");
+            let learned = error(&learned, &t_base_part).map(|(m, r)| (m, r, learned_s, used));
+            let t = Instant::now();
+            let global = locate(
+                part,
+                &c.cloud,
+                Some(&c.intrinsics),
+                &im.t_base_camera,
+                Some(crops[pi]),
+                None,
+            );
+            let global_s = t.elapsed().as_secs_f64();
+            let global = error(&global, &t_base_part);
+            rows.push(Row {
+                part: pl.part.clone(),
+                visib_fract,
+                initial,
+                learned,
+                learned_s,
+                global,
+                global_s,
+            });
+        }
+        if (i + 1) % 20 == 0 {
+            eprintln!(
+                "{} scenes, {} instances, {:.0} s",
+                i + 1,
+                rows.len(),
+                t_all.elapsed().as_secs_f64()
+            );
+        }
+    }
+
+    println!(
+        "model {} ({:.1} MB), {scenes} scenes of seed {SEED} at {}×{}, rayon threads {}",
+        model.display(),
+        std::fs::metadata(&model).map_or(0.0, |m| m.len() as f64 / 1e6),
+        gen.intrinsics().width.unwrap_or(0),
+        gen.intrinsics().height.unwrap_or(0),
+        rayon::current_num_threads()
+    );
+    println!(
+        "inference + decoding per image: median {:.1} ms, max {:.1} ms",
+        median(detect_ms.clone()),
+        detect_ms.iter().cloned().fold(0.0, f64::max)
+    );
+    for (label, min_fract) in [("visible ≥ 50 %", 0.5), ("visible ≥ 10 %", 0.1)] {
+        for name in names.iter().map(Some).chain([None]) {
+            let r: Vec<&Row> = rows
+                .iter()
+                .filter(|r| r.visib_fract >= min_fract && name.is_none_or(|n| *n == r.part))
+                .collect();
+            if r.is_empty() {
+                continue;
+            }
+            let n = r.len();
+            let init_ok = r
+                .iter()
+                .filter(|r| r.initial.is_some_and(|(m, d, _)| m <= 30.0 && d <= 15.0))
+                .count();
+            let adds_init = r
+                .iter()
+                .filter(|r| r.initial.is_some_and(|(_, _, a)| a < 0.1))
+                .count();
+            let fine = |e: Option<(f64, f64)>| e.is_some_and(|(m, d)| m <= 0.5 && d <= 0.1);
+            let learned_ok = r
+                .iter()
+                .filter(|r| fine(r.learned.map(|l| (l.0, l.1))))
+                .count();
+            let used = r.iter().filter(|r| r.learned.is_some_and(|l| l.3)).count();
+            let global_ok = r.iter().filter(|r| fine(r.global)).count();
+            let tl: f64 = r.iter().map(|r| r.learned_s).sum();
+            let tg: f64 = r.iter().map(|r| r.global_s).sum();
+            println!(
+                "{label}, {}: {n} instances | estimate within 30 mm/15°: {} | ADD-S < 10 % diameter: {} | median estimate error {:.1} mm / {:.1}° | after ICP ≤ 0.5 mm/0.1°: {} (estimate used in {}) | global registration ≤ 0.5 mm/0.1°: {} | localize from the estimate {:.3} s/instance, global {:.3} s: ratio {:.2}×",
+                name.map_or("all parts", |n| n.as_str()),
+                pct(init_ok, n),
+                pct(adds_init, n),
+                median(r.iter().filter_map(|r| r.initial.map(|i| i.0)).collect()),
+                median(r.iter().filter_map(|r| r.initial.map(|i| i.1)).collect()),
+                pct(learned_ok, n),
+                pct(used, n),
+                pct(global_ok, n),
+                tl / n as f64,
+                tg / n as f64,
+                tg / tl,
+            );
+        }
+    }
+    println!("total {:.0} s", t_all.elapsed().as_secs_f64());
+}
