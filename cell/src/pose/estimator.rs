@@ -13,6 +13,7 @@
 //! (found beside the running executable or at the workspace the crate was built in).
 
 use calib::pnp::{solve_pnp_ransac_with, PnpMethod};
+use calib::registration::register_points;
 use cell_types::Intrinsics;
 use nalgebra::{Isometry3, Vector3};
 use serde::Deserialize;
@@ -464,7 +465,7 @@ impl Estimator {
                     })
                     .unzip();
                 let t_camera_part = if model.len() >= self.decode.min_cells {
-                    rigid_fit(&model, &camera).unwrap_or(r.t_camera_target)
+                    register_points(&camera, &model, None).unwrap_or(r.t_camera_target)
                 } else {
                     r.t_camera_target
                 };
@@ -536,23 +537,6 @@ impl Inference {
             })
             .unzip()
     }
-}
-
-/// `T` minimising `Σ |T · model − camera|²` (Kabsch); None when the points do not fix a
-/// rotation.
-fn rigid_fit(model: &[Vector3<f64>], camera: &[Vector3<f64>]) -> Option<Isometry3<f64>> {
-    let n = model.len() as f64;
-    let mm = model.iter().sum::<Vector3<f64>>() / n;
-    let mc = camera.iter().sum::<Vector3<f64>>() / n;
-    let h: nalgebra::Matrix3<f64> = model
-        .iter()
-        .zip(camera)
-        .map(|(p, q)| (q - mc) * (p - mm).transpose())
-        .sum();
-    let r = crate::pose::icp::kabsch_rotation(&h)?;
-    let rot = nalgebra::UnitQuaternion::from_matrix(&r);
-    let t = mc - rot * mm;
-    Some(Isometry3::from_parts(t.into(), rot))
 }
 
 /// `fx · diameter / z` (network pixels), `z` the median measured depth over the region's
@@ -665,24 +649,6 @@ mod tests {
         // network pixel (4·2 + 2, 4·1 + 2) = (10, 6) → capture ((10.5)·16 − 0.5, 6.5·16 − 0.5)
         assert_eq!(px[0], [167.5, 103.5]);
         assert_eq!(px[1], [39.5, 39.5]);
-    }
-
-    #[test]
-    fn rigid_fit_recovers_a_pose_exactly() {
-        let t = Isometry3::new(Vector3::new(0.1, -0.2, 0.9), Vector3::new(0.3, -0.5, 1.2));
-        let model: Vec<Vector3<f64>> = (0..10)
-            .map(|i| {
-                let a = i as f64;
-                Vector3::new(a.sin() * 0.2, (1.7 * a).cos() * 0.1, 0.05 * a)
-            })
-            .collect();
-        let camera: Vec<Vector3<f64>> = model
-            .iter()
-            .map(|p| (t * nalgebra::Point3::from(*p)).coords)
-            .collect();
-        let got = rigid_fit(&model, &camera).unwrap();
-        assert!((got.translation.vector - t.translation.vector).norm() < 1e-12);
-        assert!(got.rotation.angle_to(&t.rotation) < 1e-12);
     }
 
     #[test]
