@@ -851,13 +851,7 @@ mod tests {
             hypotheses: 1,
             scene_points: 1000,
             state: None,
-            initial: crate::jobs::localize::Initial {
-                source: "global registration",
-                fallback: None,
-                t_base_part: None,
-                confidence: None,
-                estimate_ms: None,
-            },
+            initial: crate::jobs::localize::Initial::global(),
         })
         .unwrap();
         let mut r = PartResult::new("box", "p", truth, None);

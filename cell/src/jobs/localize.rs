@@ -147,7 +147,8 @@ pub struct Initial {
 }
 
 impl Initial {
-    fn global() -> Initial {
+    /// Global registration, no estimate tried.
+    pub(crate) fn global() -> Initial {
         Initial {
             source: "global registration",
             fallback: None,
