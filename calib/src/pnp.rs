@@ -139,6 +139,15 @@ impl PnpMethod {
         }
     }
 
+    /// A RANSAC sample's pose: [`Self::initial_pose`], with SQPnP trying fewer starts
+    /// (see [`crate::sqpnp::sqpnp_starts`]).
+    fn sample_pose(&self, obj: &[Vector3<f64>], norm: &[[f64; 2]]) -> Option<Isometry3<f64>> {
+        match self {
+            PnpMethod::Sqpnp => crate::sqpnp::sqpnp_starts(obj, norm, false).ok(),
+            _ => self.initial_pose(obj, norm),
+        }
+    }
+
     /// Initial pose from undistorted normalised image coordinates, no refinement.
     pub fn initial_pose(&self, obj: &[Vector3<f64>], norm: &[[f64; 2]]) -> Option<Isometry3<f64>> {
         match self {
@@ -299,7 +308,8 @@ pub fn solve_pnp_ransac(
 
 /// PnP with RANSAC over points: minimal samples solved by `method`
 /// ([`PnpMethod::minimal_points`]), the consensus refit by `method` and Levenberg-Marquardt
-/// with a Huber loss; inliers reproject within `threshold_px`.
+/// with a Huber loss; inliers reproject within `threshold_px`. Stops early once a sample of
+/// inliers only has been drawn with 99.9 % probability ([`PnpRansac`]).
 pub fn solve_pnp_ransac_with(
     k: &Intrinsics,
     obj: &[Vector3<f64>],
@@ -309,10 +319,79 @@ pub fn solve_pnp_ransac_with(
     seed: u64,
     method: PnpMethod,
 ) -> Result<PnpResult, CalibError> {
+    let opts = PnpRansac {
+        threshold_px,
+        max_iterations: iterations,
+        seed,
+        ..PnpRansac::default()
+    };
+    solve_pnp_ransac_opts(k, obj, px, &opts, method)
+}
+
+/// RANSAC settings for [`solve_pnp_ransac_opts`].
+#[derive(Clone, Debug)]
+pub struct PnpRansac {
+    /// A correspondence is an inlier when it reprojects within this many pixels.
+    pub threshold_px: f64,
+    /// At most this many samples.
+    pub max_iterations: usize,
+    /// Stop once the best consensus so far says a sample of inliers only has been drawn
+    /// with this probability (the usual adaptive stopping rule, N = log(1 − p) / log(1 − wᵐ)
+    /// for inlier ratio w and sample size m); 1 draws `max_iterations` unless every point
+    /// agrees.
+    pub confidence: f64,
+    /// Points per sample; None: the method's minimum ([`PnpMethod::minimal_points`]). A
+    /// larger sample costs more draws but averages the noise of regressed correspondences,
+    /// and SQPnP is cheaper from six points than from four (fewer starts in Ω's null space).
+    pub sample_size: Option<usize>,
+    /// Seed of the sampling.
+    pub seed: u64,
+}
+
+impl Default for PnpRansac {
+    fn default() -> Self {
+        PnpRansac {
+            threshold_px: 2.0,
+            max_iterations: 200,
+            confidence: 0.999,
+            sample_size: None,
+            seed: 1,
+        }
+    }
+}
+
+/// Samples needed to draw one of inliers only with probability `confidence`, given the
+/// inlier ratio `w` and sample size `m`.
+fn ransac_samples_needed(confidence: f64, w: f64, m: usize) -> f64 {
+    let all_inliers = w.powi(m as i32);
+    if all_inliers >= 1.0 {
+        return 1.0;
+    }
+    if all_inliers <= 0.0 || confidence >= 1.0 {
+        return f64::INFINITY;
+    }
+    (1.0 - confidence).ln() / (1.0 - all_inliers).ln()
+}
+
+/// PnP with RANSAC over points, `opts` its settings (see [`solve_pnp_ransac_with`]).
+pub fn solve_pnp_ransac_opts(
+    k: &Intrinsics,
+    obj: &[Vector3<f64>],
+    px: &[[f64; 2]],
+    opts: &PnpRansac,
+    method: PnpMethod,
+) -> Result<PnpResult, CalibError> {
+    let threshold_px = opts.threshold_px;
     check_input(obj, px)?;
     if !(threshold_px.is_finite() && threshold_px > 0.0) {
         return Err(CalibError::Input(format!(
             "RANSAC threshold must be a positive number of pixels, got {threshold_px}"
+        )));
+    }
+    if !(opts.confidence > 0.0 && opts.confidence <= 1.0) {
+        return Err(CalibError::Input(format!(
+            "RANSAC confidence must be in (0, 1], got {}",
+            opts.confidence
         )));
     }
     let norm: Vec<[f64; 2]> = px
@@ -323,14 +402,25 @@ pub fn solve_pnp_ransac_with(
         })
         .collect();
     let planar = obj.iter().all(|p| p.z.abs() < 1e-12);
-    let m = method.minimal_points(planar);
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let minimal = method.minimal_points(planar);
+    let m = opts.sample_size.unwrap_or(minimal);
+    if m < minimal || m > obj.len() {
+        return Err(CalibError::Input(format!(
+            "RANSAC sample of {m} points: {method:?} needs at least {minimal}, and there are {}",
+            obj.len()
+        )));
+    }
+    let mut rng = ChaCha8Rng::seed_from_u64(opts.seed);
     let mut best: Vec<usize> = Vec::new();
-    for _ in 0..iterations.max(1) {
+    let mut needed = f64::INFINITY;
+    for drawn in 0..opts.max_iterations.max(1) {
+        if drawn as f64 >= needed {
+            break;
+        }
         let idx = sample(&mut rng, obj.len(), m).into_vec();
         let o: Vec<Vector3<f64>> = idx.iter().map(|&i| obj[i]).collect();
         let n: Vec<[f64; 2]> = idx.iter().map(|&i| norm[i]).collect();
-        let Some(pose) = method.initial_pose(&o, &n) else {
+        let Some(pose) = method.sample_pose(&o, &n) else {
             continue;
         };
         let r = reprojection(k, &pose, obj, px);
@@ -342,9 +432,11 @@ pub fn solve_pnp_ransac_with(
             if best.len() == obj.len() {
                 break;
             }
+            let w = best.len() as f64 / obj.len() as f64;
+            needed = ransac_samples_needed(opts.confidence, w, m);
         }
     }
-    if best.len() < m {
+    if best.len() < minimal {
         return Err(CalibError::Solver(format!(
             "PnP RANSAC: no consensus within {threshold_px} px"
         )));
@@ -364,7 +456,7 @@ pub fn solve_pnp_ransac_with(
         inl = (0..obj.len())
             .filter(|&i| (r[2 * i].powi(2) + r[2 * i + 1].powi(2)).sqrt() < threshold_px)
             .collect();
-        if inl.len() < m {
+        if inl.len() < minimal {
             return Err(CalibError::Solver(
                 "PnP RANSAC: consensus lost on refit".into(),
             ));
@@ -378,4 +470,20 @@ pub fn solve_pnp_ransac_with(
         rms_px: rms(&r),
         inliers: inl,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::ransac_samples_needed;
+
+    #[test]
+    fn samples_needed_follow_the_stopping_rule() {
+        // Half inliers, samples of 4, 99 %: ln 0.01 / ln(15/16) = 71.36.
+        assert!((ransac_samples_needed(0.99, 0.5, 4) - 71.36).abs() < 0.01);
+        // Larger samples need more draws for the same ratio.
+        assert!(ransac_samples_needed(0.999, 0.7, 6) > ransac_samples_needed(0.999, 0.7, 4));
+        assert_eq!(ransac_samples_needed(0.999, 1.0, 6), 1.0);
+        assert_eq!(ransac_samples_needed(0.999, 0.0, 6), f64::INFINITY);
+        assert_eq!(ransac_samples_needed(1.0, 0.9, 6), f64::INFINITY);
+    }
 }

@@ -15,9 +15,24 @@ type M9 = SMatrix<f64, 9, 9>;
 type V9 = SVector<f64, 9>;
 type M39 = SMatrix<f64, 3, 9>;
 
+/// Eigenvalues of Ω below this count as its null space (the reference implementation's value).
+const RANK_TOLERANCE: f64 = 1e-7;
+
 /// Pose `T_camera_object` from object points and undistorted normalised image points
 /// (x = X/Z, y = Y/Z), n ≥ 3.
 pub fn sqpnp(obj: &[Vector3<f64>], norm: &[[f64; 2]]) -> Result<Isometry3<f64>, CalibError> {
+    sqpnp_starts(obj, norm, true)
+}
+
+/// [`sqpnp`], where `more_starts` false tries only the null-space (or smallest) eigenvectors
+/// of Ω. RANSAC's samples take that: a sample with an outlier has a large cost, which the
+/// pruning rule below cannot stop, so every start ran 15 steps for a hypothesis that loses
+/// anyway; a clean sample's minimum lies in the smallest eigenvector's basin in practice.
+pub(crate) fn sqpnp_starts(
+    obj: &[Vector3<f64>],
+    norm: &[[f64; 2]],
+    more_starts: bool,
+) -> Result<Isometry3<f64>, CalibError> {
     let n = obj.len();
     if n != norm.len() || n < 3 {
         return Err(CalibError::Input(format!(
@@ -66,10 +81,7 @@ pub fn sqpnp(obj: &[Vector3<f64>], norm: &[[f64; 2]]) -> Result<Isometry3<f64>, 
     let mut idx: Vec<usize> = (0..9).collect();
     idx.sort_by(|&a, &b| eig.eigenvalues[a].total_cmp(&eig.eigenvalues[b]));
     let mut best: Option<(f64, V9)> = None;
-    // A planar object adds three near-zero eigenvalues (the unobserved third column), so the
-    // smallest five are tried.
-    for &i in idx.iter().take(5) {
-        let e = eig.eigenvectors.column(i).into_owned();
+    let try_start = |e: V9, best: &mut Option<(f64, V9)>| {
         for sign in [1.0, -1.0] {
             let r0 = nearest_rotation(&(e * sign * 3f64.sqrt()));
             let r = sqp(&omega, r0);
@@ -82,9 +94,31 @@ pub fn sqpnp(obj: &[Vector3<f64>], norm: &[[f64; 2]]) -> Result<Isometry3<f64>, 
             }
             let cost = (r.transpose() * omega * r)[0];
             if best.as_ref().is_none_or(|b| cost < b.0) {
-                best = Some((cost, r));
+                *best = Some((cost, r));
             }
         }
+    };
+    // The starts, as the paper's reference implementation takes them: the eigenvectors of Ω's
+    // null space (a planar object adds three: the unobserved third column), or the smallest
+    // one; then the next larger ones only while the best cost so far exceeds 3λ, the least
+    // cost a rotation (|r|² = 3) started there could reach. Trying a fixed five both ways
+    // spent most of a millisecond in starts that could not win.
+    let null_dim = idx
+        .iter()
+        .filter(|&&i| eig.eigenvalues[i] < RANK_TOLERANCE)
+        .count()
+        .max(1);
+    for &i in &idx[..null_dim] {
+        try_start(eig.eigenvectors.column(i).into_owned(), &mut best);
+    }
+    for &i in idx[null_dim..].iter().filter(|_| more_starts) {
+        if best
+            .as_ref()
+            .is_some_and(|b| b.0 <= 3.0 * eig.eigenvalues[i])
+        {
+            break;
+        }
+        try_start(eig.eigenvectors.column(i).into_owned(), &mut best);
     }
     let (_, r) = best.ok_or_else(|| {
         CalibError::Solver("SQPnP: no solution with the points in front of the camera".into())
@@ -140,38 +174,89 @@ fn constraints(r: &V9) -> (SVector<f64, 6>, SMatrix<f64, 6, 9>) {
 /// SQP iterations: min (r+δ)ᵀΩ(r+δ) s.t. h(r) + H δ = 0, solved in the null space of H.
 fn sqp(omega: &M9, mut r: V9) -> V9 {
     for _ in 0..15 {
-        let (h, jac) = constraints(&r);
-        let svd = jac.transpose().svd(true, false);
-        let Some(u) = svd.u else { break };
-        // Columns 0..6 of U span range(Hᵀ); 6..9 its null space (H has full row rank near SO(3)).
-        let mut range = SMatrix::<f64, 9, 6>::zeros();
-        let mut null = SMatrix::<f64, 9, 3>::zeros();
-        let mut order: Vec<usize> = (0..6).collect();
-        order.sort_by(|&a, &b| svd.singular_values[b].total_cmp(&svd.singular_values[a]));
-        for (k, &i) in order.iter().enumerate() {
-            range.set_column(k, &u.column(i));
-        }
-        // Complete the basis: the null space of H is orthogonal to range(Hᵀ).
-        let proj = M9::identity() - range * range.transpose();
-        let pe = proj.symmetric_eigen();
-        let mut pidx: Vec<usize> = (0..9).collect();
-        pidx.sort_by(|&a, &b| pe.eigenvalues[b].total_cmp(&pe.eigenvalues[a]));
-        for (k, &i) in pidx.iter().take(3).enumerate() {
-            null.set_column(k, &pe.eigenvectors.column(i));
-        }
-        let Some(d0) = (jac * range).try_inverse().map(|m| -(range * (m * h))) else {
+        let Some(delta) = sqp_step(omega, &r) else {
             break;
         };
-        let a = null.transpose() * omega * null;
-        let b = null.transpose() * omega * (r + d0);
-        let Some(z) = a.try_inverse().map(|ai| -(ai * b)) else {
-            break;
-        };
-        let delta = d0 + null * z;
         r += delta;
-        if delta.norm() < 1e-12 {
+        // Quadratic convergence: one more step after this one would move r by about the
+        // square of this step, far below double precision on unit-size entries.
+        if delta.norm() < 1e-9 {
             break;
         }
     }
     nearest_rotation(&r)
+}
+
+/// One SQP step δ = Q x + N z: Q an orthonormal basis of range(Hᵀ) and N one of H's null
+/// space, x from the linearised constraints H δ = −h and z minimising the objective along N.
+/// Gram-Schmidt on H's rows makes H Q lower-triangular, so x is a forward substitution; N
+/// comes from the columns of I − QQᵀ. This replaced an SVD and an eigen-decomposition per step
+/// that made SQPnP cost about a millisecond; it is the minimal solver inside the estimator's
+/// PnP-RANSAC. None where H is rank-deficient (r far from a rotation) or the step is singular.
+fn sqp_step(omega: &M9, r: &V9) -> Option<V9> {
+    let (h, jac) = constraints(r);
+    let scale = jac.norm().max(f64::MIN_POSITIVE);
+    let rows: [V9; 6] = std::array::from_fn(|k| jac.row(k).transpose());
+    let mut q = [V9::zeros(); 6];
+    for k in 0..6 {
+        let mut v = rows[k];
+        // Twice, for orthogonality to working precision ("twice is enough").
+        for _ in 0..2 {
+            for qj in &q[..k] {
+                let c = qj.dot(&v);
+                v.axpy(-c, qj, 1.0);
+            }
+        }
+        let n = v.norm();
+        if n < 1e-9 * scale {
+            return None;
+        }
+        q[k] = v / n;
+    }
+    // (H Q)[k][j] = row k · q_j is zero for j > k: row k lies in span(q_0..q_k).
+    let mut x = [0.0; 6];
+    for k in 0..6 {
+        let mut acc = -h[k];
+        for j in 0..k {
+            acc -= rows[k].dot(&q[j]) * x[j];
+        }
+        x[k] = acc / rows[k].dot(&q[k]);
+    }
+    let mut d0 = V9::zeros();
+    for k in 0..6 {
+        d0.axpy(x[k], &q[k], 1.0);
+    }
+    // Null space: the projector's columns with the largest parts outside what is taken.
+    let mut null = [V9::zeros(); 3];
+    let mut used = [false; 9];
+    for k in 0..3 {
+        let mut pick: Option<(usize, V9, f64)> = None;
+        for i in (0..9).filter(|&i| !used[i]) {
+            let mut v = V9::zeros();
+            v[i] = 1.0;
+            for qj in &q {
+                v.axpy(-qj[i], qj, 1.0);
+            }
+            for nj in &null[..k] {
+                let c = nj.dot(&v);
+                v.axpy(-c, nj, 1.0);
+            }
+            let n2 = v.norm_squared();
+            if pick.as_ref().is_none_or(|p| n2 > p.2) {
+                pick = Some((i, v, n2));
+            }
+        }
+        let (i, v, n2) = pick?;
+        if n2 < 1e-12 {
+            return None;
+        }
+        used[i] = true;
+        null[k] = v / n2.sqrt();
+    }
+    let on: [V9; 3] = std::array::from_fn(|k| omega * null[k]);
+    let w = Matrix3::from_fn(|a, b| null[a].dot(&on[b]));
+    let rd = r + d0;
+    let g = Vector3::from_fn(|a, _| on[a].dot(&rd));
+    let z = -(w.try_inverse()? * g);
+    Some(d0 + null[0] * z[0] + null[1] * z[1] + null[2] * z[2])
 }

@@ -2,7 +2,9 @@
 //! on noisy data, and inside RANSAC with outliers.
 
 use calib::epnp::epnp;
-use calib::pnp::{solve_pnp_ransac_with, solve_pnp_with, PnpMethod};
+use calib::pnp::{
+    solve_pnp_ransac_opts, solve_pnp_ransac_with, solve_pnp_with, PnpMethod, PnpRansac,
+};
 use calib::se3::pose_error;
 use calib::sqpnp::sqpnp;
 use calib::synth::{default_intrinsics, rng, scene, Board};
@@ -198,6 +200,78 @@ fn ransac_with_epnp_and_sqpnp_rejects_outliers() {
                 "{method:?} planar={planar}: {t:e} {a:e}"
             );
         }
+    }
+}
+
+/// The estimator's use: many noisy correspondences (0.5 px), 40 % of them gross outliers,
+/// six-point samples and adaptive stopping. Every outlier is rejected and the pose is within
+/// the noise's bound, for several seeds of the sampling.
+#[test]
+fn ransac_with_larger_samples_and_adaptive_stopping() {
+    let k = default_intrinsics();
+    let obj: Vec<Vector3<f64>> = (0..3).flat_map(cloud).collect();
+    let pose = Isometry3::from_parts(
+        Translation3::new(0.04, -0.03, 0.9),
+        UnitQuaternion::from_euler_angles(-0.4, 0.25, 2.0),
+    );
+    let mut px = project(&k, &pose, &obj, 0.5, 11);
+    let mut r = rng(12);
+    let bad: Vec<usize> = (0..obj.len()).filter(|i| i % 5 < 2).collect();
+    for &i in &bad {
+        px[i][0] += r.random_range(15.0..120.0) * if i % 2 == 0 { 1.0 } else { -1.0 };
+        px[i][1] += r.random_range(15.0..120.0);
+    }
+    for seed in 1..6 {
+        let opts = PnpRansac {
+            threshold_px: 3.0,
+            max_iterations: 200,
+            confidence: 0.999,
+            sample_size: Some(6),
+            seed,
+        };
+        let res = solve_pnp_ransac_opts(&k, &obj, &px, &opts, PnpMethod::Sqpnp).unwrap();
+        assert!(bad.iter().all(|i| !res.inliers.contains(i)), "seed {seed}");
+        assert!(
+            res.inliers.len() >= obj.len() - bad.len() - 2,
+            "seed {seed}: {} inliers of {}",
+            res.inliers.len(),
+            obj.len() - bad.len()
+        );
+        let (t, a) = pose_error(&res.t_camera_target, &pose);
+        assert!(
+            t < 3e-3 && a < 0.2f64.to_radians(),
+            "seed {seed}: {t} m {a} rad"
+        );
+    }
+}
+
+#[test]
+fn bad_ransac_settings_are_refused() {
+    let k = default_intrinsics();
+    let obj = cloud(4);
+    let pose = nonplanar_poses()[0];
+    let px = project(&k, &pose, &obj, 0.0, 0);
+    let run = |opts: PnpRansac| {
+        solve_pnp_ransac_opts(&k, &obj, &px, &opts, PnpMethod::Sqpnp)
+            .unwrap_err()
+            .to_string()
+    };
+    let e = run(PnpRansac {
+        sample_size: Some(3),
+        ..PnpRansac::default()
+    });
+    assert!(e.contains("sample of 3") && e.contains("at least 4"), "{e}");
+    let e = run(PnpRansac {
+        sample_size: Some(31),
+        ..PnpRansac::default()
+    });
+    assert!(e.contains("there are 30"), "{e}");
+    for c in [0.0, 1.5, f64::NAN] {
+        let e = run(PnpRansac {
+            confidence: c,
+            ..PnpRansac::default()
+        });
+        assert!(e.contains("confidence"), "{e}");
     }
 }
 
