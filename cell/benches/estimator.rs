@@ -14,8 +14,12 @@
 //!   both timed from the capture's cloud (scene preparation included) in a work volume about
 //!   the part's placement region, as a job crops it.
 //!
+//! Timed per image: the inference alone (preprocessing and the network, `Estimator::infer`) and
+//! the detection (inference and decoding, `Estimator::detect`), each run on its own.
+//!
 //! `cargo bench --workspace --locked --bench estimator` (`ESTIMATOR_BENCH_SCENES`, default
-//! 200; `ESTIMATOR_MODEL`, default `assets/models/estimator.onnx`).
+//! 200; `ESTIMATOR_MODEL`, default `assets/models/estimator.onnx`; `ESTIMATOR_BENCH_ICP=0`
+//! skips the two localize runs, for the estimate's figures alone in minutes).
 
 use cell::jobs::localize::{build_part, locate, EstimateInput, Located};
 use cell::pose::estimator::Estimator;
@@ -62,6 +66,48 @@ fn error(
         let (m, r) = pose_error(l.t_base_part.iso(), truth);
         (m * 1e3, r.to_degrees())
     })
+}
+
+/// The localize stage from the estimate and by global registration alone: (error, seconds,
+/// whether the estimate was used) and (error, seconds).
+#[allow(clippy::type_complexity)]
+fn localize_both(
+    part: &cell::pose::localize::Part,
+    c: &sim::sensors::Capture,
+    t_base_camera: &Isometry3<f64>,
+    crop: ([f64; 3], [f64; 3]),
+    est: &Estimator,
+    t_base_part: &Isometry3<f64>,
+) -> (Option<(f64, f64, f64, bool)>, f64, Option<(f64, f64)>, f64) {
+    let t = Instant::now();
+    let learned = locate(
+        part,
+        &c.cloud,
+        Some(&c.intrinsics),
+        t_base_camera,
+        Some(crop),
+        Some(EstimateInput {
+            estimator: est,
+            intensity: &c.intensity,
+        }),
+    );
+    let learned_s = t.elapsed().as_secs_f64();
+    let used = learned
+        .as_ref()
+        .is_ok_and(|l| l.initial.source == "learned estimate");
+    let learned = error(&learned, t_base_part).map(|(m, r)| (m, r, learned_s, used));
+    let t = Instant::now();
+    let global = locate(
+        part,
+        &c.cloud,
+        Some(&c.intrinsics),
+        t_base_camera,
+        Some(crop),
+        None,
+    );
+    let global_s = t.elapsed().as_secs_f64();
+    let global = error(&global, t_base_part);
+    (learned, learned_s, global, global_s)
 }
 
 fn main() {
@@ -119,13 +165,19 @@ fn main() {
         })
         .collect();
 
+    let with_icp = std::env::var("ESTIMATOR_BENCH_ICP").map_or(true, |v| v != "0");
     let mut rows = Vec::new();
+    let mut infer_ms = Vec::new();
     let mut detect_ms = Vec::new();
     let t_all = Instant::now();
     for i in 0..scenes {
         let im = gen.image(i);
         let c = &im.capture;
         let (w, h) = (c.width as usize, c.height as usize);
+        let t = Instant::now();
+        est.infer(&c.intensity, &c.depth, w, h)
+            .unwrap_or_else(|e| panic!("{e}"));
+        infer_ms.push(t.elapsed().as_secs_f64() * 1e3);
         let t = Instant::now();
         let dets = est
             .detect(&c.intensity, &c.depth, w, h, &c.intrinsics)
@@ -146,34 +198,11 @@ fn main() {
                 let adds = add_s(&d.t_camera_part, &pl.t_camera_part, &samples[pi]);
                 (m * 1e3, r.to_degrees(), adds / part.diameter())
             });
-            let t = Instant::now();
-            let learned = locate(
-                part,
-                &c.cloud,
-                Some(&c.intrinsics),
-                &im.t_base_camera,
-                Some(crops[pi]),
-                Some(EstimateInput {
-                    estimator: &est,
-                    intensity: &c.intensity,
-                }),
-            );
-            let learned_s = t.elapsed().as_secs_f64();
-            let used = learned
-                .as_ref()
-                .is_ok_and(|l| l.initial.source == "learned estimate");
-            let learned = error(&learned, &t_base_part).map(|(m, r)| (m, r, learned_s, used));
-            let t = Instant::now();
-            let global = locate(
-                part,
-                &c.cloud,
-                Some(&c.intrinsics),
-                &im.t_base_camera,
-                Some(crops[pi]),
-                None,
-            );
-            let global_s = t.elapsed().as_secs_f64();
-            let global = error(&global, &t_base_part);
+            let (learned, learned_s, global, global_s) = if with_icp {
+                localize_both(part, c, &im.t_base_camera, crops[pi], &est, &t_base_part)
+            } else {
+                (None, 0.0, None, 0.0)
+            };
             rows.push(Row {
                 part: pl.part.clone(),
                 visib_fract,
@@ -202,10 +231,23 @@ fn main() {
         gen.intrinsics().height.unwrap_or(0),
         rayon::current_num_threads()
     );
+    let spread = |v: &[f64]| {
+        let mut v = v.to_vec();
+        v.sort_by(f64::total_cmp);
+        format!(
+            "median {:.1} ms, 90th percentile {:.1} ms, max {:.1} ms",
+            v[v.len() / 2],
+            v[(v.len() * 9 / 10).min(v.len() - 1)],
+            v[v.len() - 1]
+        )
+    };
     println!(
-        "inference + decoding per image: median {:.1} ms, max {:.1} ms",
-        median(detect_ms.clone()),
-        detect_ms.iter().cloned().fold(0.0, f64::max)
+        "inference (preprocessing + network) per image: {}",
+        spread(&infer_ms)
+    );
+    println!(
+        "detection (inference + decoding) per image: {}",
+        spread(&detect_ms)
     );
     for (label, min_fract) in [("visible ≥ 50 %", 0.5), ("visible ≥ 10 %", 0.1)] {
         for name in names.iter().map(Some).chain([None]) {
@@ -234,13 +276,20 @@ fn main() {
             let global_ok = r.iter().filter(|r| fine(r.global)).count();
             let tl: f64 = r.iter().map(|r| r.learned_s).sum();
             let tg: f64 = r.iter().map(|r| r.global_s).sum();
-            println!(
-                "{label}, {}: {n} instances | estimate within 30 mm/15°: {} | ADD-S < 10 % diameter: {} | median estimate error {:.1} mm / {:.1}° | after ICP ≤ 0.5 mm/0.1°: {} (estimate used in {}) | global registration ≤ 0.5 mm/0.1°: {} | localize from the estimate {:.3} s/instance, global {:.3} s: ratio {:.2}×",
+            let estimate = format!(
+                "{label}, {}: {n} instances | estimate within 30 mm/15°: {} | ADD-S < 10 % diameter: {} | median estimate error {:.1} mm / {:.1}°",
                 name.map_or("all parts", |n| n.as_str()),
                 pct(init_ok, n),
                 pct(adds_init, n),
                 median(r.iter().filter_map(|r| r.initial.map(|i| i.0)).collect()),
                 median(r.iter().filter_map(|r| r.initial.map(|i| i.1)).collect()),
+            );
+            if !with_icp {
+                println!("{estimate}");
+                continue;
+            }
+            println!(
+                "{estimate} | after ICP ≤ 0.5 mm/0.1°: {} (estimate used in {}) | global registration ≤ 0.5 mm/0.1°: {} | localize from the estimate {:.3} s/instance, global {:.3} s: ratio {:.2}×",
                 pct(learned_ok, n),
                 pct(used, n),
                 pct(global_ok, n),

@@ -12,7 +12,7 @@
 //! the library `scripts/onnxruntime` took from the PyPI wheel into `target/onnxruntime/lib`
 //! (found beside the running executable or at the workspace the crate was built in).
 
-use calib::pnp::{solve_pnp_ransac_with, PnpMethod};
+use calib::pnp::{solve_pnp_ransac_opts, PnpMethod, PnpRansac};
 use calib::registration::register_points;
 use cell_types::Intrinsics;
 use nalgebra::{Isometry3, Vector3};
@@ -94,8 +94,12 @@ pub struct DecodeConfig {
     pub threshold: f32,
     /// Regions of fewer cells, or poses fewer cells agree with, are not detections.
     pub min_cells: usize,
-    /// PnP-RANSAC iterations per region.
+    /// PnP-RANSAC iterations per region, at most.
     pub iterations: usize,
+    /// PnP-RANSAC stops once a sample of inliers only has been drawn with this probability.
+    pub confidence: f64,
+    /// PnP-RANSAC points per sample (SQPnP takes four or more).
+    pub sample_size: usize,
     /// PnP-RANSAC inlier threshold as a fraction of the part's apparent size (at least one
     /// network pixel; scaled to the capture).
     pub ransac_fraction: f64,
@@ -107,6 +111,8 @@ impl Default for DecodeConfig {
             threshold: 0.5,
             min_cells: 6,
             iterations: 200,
+            confidence: 0.999,
+            sample_size: 6,
             ransac_fraction: 0.05,
         }
     }
@@ -248,6 +254,10 @@ impl Estimator {
         let threads = std::thread::available_parallelism().map_or(1, |n| n.get());
         let session = ort::session::Session::builder(env)
             .and_then(|b| b.with_intra_threads(threads).map_err(Into::into))
+            // ONNX Runtime's pool threads spin after each run by default; on two cores they
+            // took a core from the decoding and from the ICP that follows (a third of the
+            // samples in a profile of the decoding), for a network that runs in ~3 ms.
+            .and_then(|b| b.with_intra_op_spinning(false).map_err(Into::into))
             .and_then(|mut b| b.commit_from_file(onnx))
             .map_err(|e| model_err(onnx, format!("ONNX Runtime cannot load it: {e}")))?;
         if session.inputs().len() != 1 || session.outputs().len() != 2 {
@@ -435,15 +445,14 @@ impl Estimator {
                 let (obj, px) =
                     inf.correspondences(&region, coords, *diameter, centre, self.cell_pixel);
                 let ransac_px = (self.decode.ransac_fraction * size).max(1.0) * f as f64;
-                let Ok(r) = solve_pnp_ransac_with(
-                    k,
-                    &obj,
-                    &px,
-                    ransac_px,
-                    self.decode.iterations,
-                    7,
-                    PnpMethod::Sqpnp,
-                ) else {
+                let ransac = PnpRansac {
+                    threshold_px: ransac_px,
+                    max_iterations: self.decode.iterations,
+                    confidence: self.decode.confidence,
+                    sample_size: Some(self.decode.sample_size),
+                    seed: 7,
+                };
+                let Ok(r) = solve_pnp_ransac_opts(k, &obj, &px, &ransac, PnpMethod::Sqpnp) else {
                     continue;
                 };
                 if r.inliers.len() < self.decode.min_cells {
