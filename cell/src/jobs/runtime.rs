@@ -2,6 +2,7 @@
 //! their calibrations, and the limits a job must respect. Built once by whoever owns the
 //! connections (`cell serve`, `cell demo`) and shared by every job.
 
+use crate::pose::estimator::Estimator;
 use cell_types::cell::{CellDescription, Mount};
 use cell_types::Pose;
 use drivers::sensor::Sensor;
@@ -168,9 +169,7 @@ pub struct CellRuntime {
     /// Localization models by part name, built on first use (sampling a mesh and its feature
     /// table takes a while; the parts do not change while the cell runs).
     parts: std::sync::Mutex<BTreeMap<String, Arc<crate::pose::localize::Part>>>,
-    /// Learned estimators by model file, loaded on first use (one model may serve several
-    /// parts).
-    estimators: std::sync::Mutex<BTreeMap<PathBuf, Arc<crate::pose::estimator::Estimator>>>,
+    estimators: EstimatorCache,
     /// Held by the running job: one motion job at a time.
     pub(crate) motion_lock: tokio::sync::Mutex<()>,
 }
@@ -222,30 +221,32 @@ impl CellRuntime {
     /// The learned estimator `[[parts]] estimator` names for `part` (cached), None when the
     /// part has none. A model that cannot be loaded, or that does not know the part, is an
     /// error naming the file.
-    pub fn part_estimator(
-        &self,
-        part: &str,
-    ) -> Result<Option<Arc<crate::pose::estimator::Estimator>>, String> {
+    pub fn part_estimator(&self, part: &str) -> Result<Option<Arc<Estimator>>, String> {
         let Some(path) = self.cell.part(part).and_then(|p| p.estimator.clone()) else {
             return Ok(None);
         };
+        self.estimators.get(&path, part).map(Some)
+    }
+}
+
+/// Learned estimators by model file, loaded on first use: one model may serve several parts,
+/// and loading an ONNX session takes a while.
+#[derive(Default)]
+struct EstimatorCache(std::sync::Mutex<BTreeMap<PathBuf, Arc<Estimator>>>);
+
+impl EstimatorCache {
+    /// The model in `path`, which must know `part`; the error names the file.
+    fn get(&self, path: &Path, part: &str) -> Result<Arc<Estimator>, String> {
         let lock_err = || "estimator cache lock poisoned".to_string();
-        let cached = self
-            .estimators
-            .lock()
-            .map_err(|_| lock_err())?
-            .get(&path)
-            .cloned();
+        let cached = self.0.lock().map_err(|_| lock_err())?.get(path).cloned();
         let est = match cached {
             Some(e) => e,
             None => {
-                let e = Arc::new(
-                    crate::pose::estimator::Estimator::load(&path).map_err(|e| e.to_string())?,
-                );
-                self.estimators
+                let e = Arc::new(Estimator::load(path).map_err(|e| e.to_string())?);
+                self.0
                     .lock()
                     .map_err(|_| lock_err())?
-                    .insert(path.clone(), e.clone());
+                    .insert(path.to_path_buf(), e.clone());
                 e
             }
         };
@@ -256,6 +257,49 @@ impl CellRuntime {
                 est.parts().collect::<Vec<_>>().join(", ")
             ));
         }
-        Ok(Some(est))
+        Ok(est)
+    }
+}
+
+#[cfg(test)]
+mod estimator_cache_tests {
+    use super::*;
+
+    fn committed_model() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/estimator.onnx")
+    }
+
+    #[test]
+    fn one_load_per_model_file_shared_by_its_parts() {
+        let cache = EstimatorCache::default();
+        let a = cache.get(&committed_model(), "box").unwrap();
+        let b = cache.get(&committed_model(), "box").unwrap();
+        let c = cache.get(&committed_model(), "door").unwrap();
+        assert!(Arc::ptr_eq(&a, &b) && Arc::ptr_eq(&a, &c));
+        assert_eq!(cache.0.lock().unwrap().len(), 1);
+    }
+
+    #[test]
+    fn a_part_the_model_does_not_know_and_a_missing_file_are_errors_naming_the_file() {
+        let cache = EstimatorCache::default();
+        let Err(e) = cache.get(&committed_model(), "wheel") else {
+            panic!("a part the model does not know was accepted");
+        };
+        assert!(
+            e.contains("estimator.onnx")
+                && e.contains("does not know part `wheel`")
+                && e.contains("box"),
+            "{e}"
+        );
+        let missing = Path::new("/nonexistent/models/est.onnx");
+        let Err(e) = cache.get(missing, "box") else {
+            panic!("a missing model file was accepted");
+        };
+        assert!(e.contains("/nonexistent/models/est"), "{e}");
+        assert_eq!(
+            cache.0.lock().unwrap().len(),
+            1,
+            "a failed load is not cached"
+        );
     }
 }
