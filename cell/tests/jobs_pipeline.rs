@@ -2,7 +2,8 @@
 //! ports, driven over TCP), calibrated with the true mounting so the tests are about the
 //! pipeline, not the calibration: a valid program streams and the robot follows it; a program
 //! that collides, a bad calibration, an empty work volume and an unknown program are refused
-//! with nothing sent; each is journaled.
+//! with nothing sent; each is journaled. A cell that names a learned estimator starts the
+//! localize stage from it; one whose model file is not a model fails that stage naming it.
 
 use cell::jobs::pipeline::Progress;
 use cell::jobs::startup::{connect_controller_with, ControllerAddrs, SIM_WATCHDOG};
@@ -403,6 +404,107 @@ async fn a_part_in_the_wrong_state_is_refused_with_the_component_named() {
             && text.contains("cannot follow its previous state `bare`"),
         "{text}"
     );
+    let _ = std::fs::remove_dir_all(&f.dir);
+    f.sim.shutdown();
+}
+
+/// The demo cell with the box spawned complete and `[[parts]] estimator` naming `model` for it.
+fn cell_with_box_estimator(name: &str, model: &Path) -> (CellDescription, PathBuf) {
+    let dir = std::env::temp_dir().join(format!("cell-jobs-{}-{name}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let text = demo_cell_text();
+    let anchor = "name = \"box\"\n";
+    assert!(text.contains(anchor));
+    let text = text.replacen(
+        anchor,
+        &format!("{anchor}estimator = \"{}\"\n", model.display()),
+        1,
+    );
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, text).unwrap();
+    (CellDescription::load(&path).unwrap(), dir)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_job_on_a_cell_that_names_an_estimator_starts_from_it() {
+    // The whole job (capture, localize, transform, validation; a dry run sends nothing) on a
+    // cell whose box names the committed model: the localize stage starts from the learned
+    // estimate, says so in the journal, and the located box is at the truth.
+    let model = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/models/estimator.onnx");
+    let (cell, dir) = cell_with_box_estimator("estimator", &model);
+    let f = fixture("estimator", 85, cell, dir, 0.1).await;
+    let (_tx, abort) = tokio::sync::watch::channel(false);
+    let req = JobRequest {
+        dry_run: true,
+        ..box_request(None)
+    };
+    let out = run_job(&f.rt, &req, &f.journal, &abort, |_| {})
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(!out.executed, "a dry run streams nothing");
+    let located = out.located.expect("the job located the box");
+    assert_eq!(
+        located.initial.source, "learned estimate",
+        "{:?}",
+        located.initial
+    );
+    assert!(located.initial.fallback.is_none());
+    assert!(located.initial.confidence.is_some_and(|c| c > 0.5));
+    let truth = *f.sim.ground_truth().parts["box"].iso();
+    let found = *located.t_base_part.iso();
+    let (m, r) = calib::se3::pose_error(&found, &truth);
+    assert!(
+        m < 0.5e-3 && r.to_degrees() < 0.1,
+        "box {:.3} mm {:.3}°",
+        m * 1e3,
+        r.to_degrees()
+    );
+    // the estimate it started from is within the estimate bar, and the journal keeps it
+    let start = *located.initial.t_base_part.as_ref().unwrap().iso();
+    let (m0, r0) = calib::se3::pose_error(&start, &truth);
+    assert!(m0 < 0.03 && r0.to_degrees() < 15.0, "{m0} m {r0} rad");
+    {
+        let j = f.journal.lock().unwrap();
+        let job = j
+            .jobs()
+            .find(|s| s.stages.iter().any(|(n, _)| n == "localize"))
+            .unwrap();
+        let (_, loc) = job.stages.iter().find(|(n, _)| n == "localize").unwrap();
+        assert_eq!(loc["initial"]["source"], "learned estimate", "{loc}");
+        assert!(loc["initial"]["estimate_ms"].as_f64().is_some(), "{loc}");
+    }
+    let _ = std::fs::remove_dir_all(&f.dir);
+    f.sim.shutdown();
+
+    // a model file that is not a model fails the localize stage and names the file
+    let bad = std::env::temp_dir().join(format!("cell-jobs-{}-bad.onnx", std::process::id()));
+    std::fs::write(&bad, b"not an onnx model").unwrap();
+    std::fs::write(
+        bad.with_extension("json"),
+        std::fs::read_to_string(model.with_extension("json")).unwrap(),
+    )
+    .unwrap();
+    let (cell, dir) = cell_with_box_estimator("estimator-bad", &bad);
+    let f = fixture("estimator-bad", 86, cell, dir, 0.1).await;
+    let before = f.sim.emulator().state().actual_q;
+    let e = run_job(&f.rt, &box_request(None), &f.journal, &abort, |_| {})
+        .await
+        .unwrap_err();
+    let text = e.to_string();
+    assert!(
+        matches!(e, JobError::Program(_))
+            && text.contains("bad.onnx")
+            && text.contains("cannot load"),
+        "{text}"
+    );
+    // nothing was streamed: the robot is at the capture pose it moved to
+    let q = f.sim.emulator().state().actual_q;
+    assert!(
+        max_diff(&q, &box_view::CAPTURE_Q) < 1e-3 || max_diff(&q, &before) < 1e-9,
+        "{q:?}"
+    );
+    let _ = std::fs::remove_file(&bad);
+    let _ = std::fs::remove_file(bad.with_extension("json"));
     let _ = std::fs::remove_dir_all(&f.dir);
     f.sim.shutdown();
 }
