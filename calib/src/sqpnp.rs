@@ -100,9 +100,9 @@ pub(crate) fn sqpnp_starts(
     };
     // The starts, as the paper's reference implementation takes them: the eigenvectors of Ω's
     // null space (a planar object adds three: the unobserved third column), or the smallest
-    // one; then the next larger ones only while the best cost so far exceeds 3λ, the least
-    // cost a rotation (|r|² = 3) started there could reach. Trying a fixed five both ways
-    // spent most of a millisecond in starts that could not win.
+    // one; then the next larger ones only while the best cost so far exceeds 3λ, about what
+    // a rotation (|r|² = 3) near that eigenvector costs. Trying a fixed five both ways spent
+    // most of a millisecond in starts that could not win.
     let null_dim = idx
         .iter()
         .filter(|&&i| eig.eigenvalues[i] < RANK_TOLERANCE)

@@ -346,8 +346,40 @@ pub fn slide_motion(
 ) -> Option<WeakMotion> {
     let all = supported_motions(model, target, t_scene_model, view, off_surface);
     let weak = all.iter().take_while(|m| m.ratio <= WEAK_RATIO).count();
-    let first = all.first()?;
-    ((1..=2).contains(&weak) && first.translation.norm() >= 0.95).then_some(*first)
+    let first = match weak {
+        2 => purest_translation(&all[0], &all[1]),
+        _ => *all.first()?,
+    };
+    ((1..=2).contains(&weak) && first.translation.norm() >= 0.95).then_some(first)
+}
+
+/// The unit combination of two weak motions with the least rotation. A cylinder leaves two
+/// motions unobserved with (near) equal, zero eigenvalues: the slide along its axis and the
+/// turn about it. The eigen-solver may return any orthonormal pair of that plane, and which
+/// one depends on the rounding of the information matrix's parallel sum: the unit test below
+/// once found the patch's slide mixed with its turn, in one run of four. The slide is the motion of that plane with
+/// the least rotation part: the smaller eigenvector of the 2 × 2 Gram matrix of the two
+/// rotation parts.
+fn purest_translation(a: &WeakMotion, b: &WeakMotion) -> WeakMotion {
+    let g = nalgebra::Matrix2::new(
+        a.rotation.norm_squared(),
+        a.rotation.dot(&b.rotation),
+        a.rotation.dot(&b.rotation),
+        b.rotation.norm_squared(),
+    );
+    let eig = g.symmetric_eigen();
+    let k = if eig.eigenvalues[0] <= eig.eigenvalues[1] {
+        0
+    } else {
+        1
+    };
+    let (ca, cb) = (eig.eigenvectors[(0, k)], eig.eigenvectors[(1, k)]);
+    WeakMotion {
+        rotation: a.rotation * ca + b.rotation * cb,
+        translation: a.translation * ca + b.translation * cb,
+        ratio: a.ratio.max(b.ratio),
+        ..*a
+    }
 }
 
 /// When the model's visible surface at `t_scene_model` leaves motions weakly constrained
@@ -545,6 +577,33 @@ mod tests {
             here.t_scene_model.translation.vector.norm() <= 0.001,
             "{here:?}"
         );
+    }
+
+    #[test]
+    fn the_slide_is_unmixed_from_the_turn_it_shares_a_zero_eigenvalue_with() {
+        // Any orthonormal pair of the plane spanned by the slide along y and the turn about
+        // the y axis (twist about a centroid 2 m above the axis: rotation about y with the
+        // matching velocity along x) gives back the pure slide.
+        let slide = Vector6::new(0.0, 0.0, 0.0, 0.0, 1.0, 0.0);
+        let turn = Vector6::new(0.0, 0.3, 0.0, 0.95, 0.0, 0.0).normalize();
+        for angle in [0.0f64, 0.3, 1.2, 2.0, 3.0] {
+            let (c, s) = (angle.cos(), angle.sin());
+            let motion = |v: Vector6<f64>| WeakMotion {
+                center: Vector3::zeros(),
+                rotation: Vector3::new(v[0], v[1], v[2]),
+                translation: Vector3::new(v[3], v[4], v[5]),
+                radius: 0.1,
+                ratio: 0.0,
+            };
+            let a = motion(slide * c + turn * s);
+            let b = motion(turn * c - slide * s);
+            let m = purest_translation(&a, &b);
+            assert!(m.rotation.norm() < 1e-12, "angle {angle}: {m:?}");
+            assert!(
+                (m.translation.y.abs() - 1.0).abs() < 1e-12,
+                "angle {angle}: {m:?}"
+            );
+        }
     }
 
     #[test]
