@@ -28,16 +28,21 @@ fn demo_cell_text() -> String {
         .replace("\"../", &format!("\"{}/", assets.display()))
 }
 
-/// The demo cell plus `extra` TOML and program files, in a scratch folder.
-fn cell_with(name: &str, extra: &str, files: &[(&str, String)]) -> (CellDescription, PathBuf) {
+/// `cell_toml` and program files in a scratch folder named for the test, loaded.
+fn write_cell(name: &str, cell_toml: &str, files: &[(&str, String)]) -> (CellDescription, PathBuf) {
     let dir = std::env::temp_dir().join(format!("cell-jobs-{}-{name}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
     for (f, text) in files {
         std::fs::write(dir.join(f), text).unwrap();
     }
     let path = dir.join("cell.toml");
-    std::fs::write(&path, format!("{}\n{extra}", demo_cell_text())).unwrap();
+    std::fs::write(&path, cell_toml).unwrap();
     (CellDescription::load(&path).unwrap(), dir)
+}
+
+/// The demo cell plus `extra` TOML and program files, in a scratch folder.
+fn cell_with(name: &str, extra: &str, files: &[(&str, String)]) -> (CellDescription, PathBuf) {
+    write_cell(name, &format!("{}\n{extra}", demo_cell_text()), files)
 }
 
 async fn fixture(
@@ -298,17 +303,10 @@ mod box_view;
 
 /// The demo cell with the box spawned in `state`.
 fn cell_with_box_in(name: &str, state: &str) -> (CellDescription, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("cell-jobs-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
     let text = demo_cell_text();
     assert!(text.contains("state = \"complete\" }"));
-    let path = dir.join("cell.toml");
-    std::fs::write(
-        &path,
-        text.replace("state = \"complete\" }", &format!("state = \"{state}\" }}")),
-    )
-    .unwrap();
-    (CellDescription::load(&path).unwrap(), dir)
+    let text = text.replace("state = \"complete\" }", &format!("state = \"{state}\" }}"));
+    write_cell(name, &text, &[])
 }
 
 fn box_request(previous_state: Option<&str>) -> JobRequest {
@@ -410,8 +408,6 @@ async fn a_part_in_the_wrong_state_is_refused_with_the_component_named() {
 
 /// The demo cell with the box spawned complete and `[[parts]] estimator` naming `model` for it.
 fn cell_with_box_estimator(name: &str, model: &Path) -> (CellDescription, PathBuf) {
-    let dir = std::env::temp_dir().join(format!("cell-jobs-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
     let text = demo_cell_text();
     let anchor = "name = \"box\"\n";
     assert!(text.contains(anchor));
@@ -420,9 +416,7 @@ fn cell_with_box_estimator(name: &str, model: &Path) -> (CellDescription, PathBu
         &format!("{anchor}estimator = \"{}\"\n", model.display()),
         1,
     );
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, text).unwrap();
-    (CellDescription::load(&path).unwrap(), dir)
+    write_cell(name, &text, &[])
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

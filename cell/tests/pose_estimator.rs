@@ -42,6 +42,18 @@ fn generator(seed: u64) -> Generator {
 
 /// Placed parts the estimate is held to: at least half of the silhouette and 6 400 pixels
 /// visible (as the benchmark counts them).
+/// Located to ≤ 0.5 mm and ≤ 0.1° of the truth (the bar after ICP).
+#[track_caller]
+fn assert_within_the_icp_bar(found: &nalgebra::Isometry3<f64>, truth: &nalgebra::Isometry3<f64>) {
+    let (m, r) = pose_error(found, truth);
+    assert!(
+        m < 0.5e-3 && r.to_degrees() < 0.1,
+        "{} mm {} deg",
+        m * 1e3,
+        r.to_degrees()
+    );
+}
+
 fn counted(pl: &sim::dataset::Placed) -> bool {
     let visible = pl.mask_visib.iter().filter(|&&m| m).count();
     let silhouette = pl.mask.iter().filter(|&&m| m).count();
@@ -145,13 +157,7 @@ fn the_localize_stage_refines_the_estimate_and_falls_back_to_global_registration
         found.initial
     );
     assert!(found.initial.t_base_part.is_some() && found.initial.confidence.is_some());
-    let (m, r) = pose_error(found.t_base_part.iso(), &t_base_part);
-    assert!(
-        m < 0.5e-3 && r.to_degrees() < 0.1,
-        "{} mm {} deg",
-        m * 1e3,
-        r.to_degrees()
-    );
+    assert_within_the_icp_bar(found.t_base_part.iso(), &t_base_part);
     assert_eq!(
         found.hypotheses, 1,
         "a verified estimate costs one refinement"
@@ -211,13 +217,7 @@ fn the_localize_stage_refines_the_estimate_and_falls_back_to_global_registration
         why.contains("1200×1024") && why.contains("whole multiple"),
         "{why}"
     );
-    let (m, r) = pose_error(found.t_base_part.iso(), &t_base_part);
-    assert!(
-        m < 0.5e-3 && r.to_degrees() < 0.1,
-        "{} mm {} deg",
-        m * 1e3,
-        r.to_degrees()
-    );
+    assert_within_the_icp_bar(found.t_base_part.iso(), &t_base_part);
 }
 
 #[test]
