@@ -110,7 +110,7 @@ fn estimates_on_fresh_full_resolution_scenes_are_within_30_mm_and_15_degrees() {
     }
     eprintln!("{within}/{total} within 30 mm / 15°: {errors:?}");
     // The benchmark (BENCHMARKS.md, 200 scenes) measures the rate; this holds the committed
-    // model and the runtime to it on scenes of their own: 16 of 19 here.
+    // model and the runtime to it on scenes of their own: 24 of 29 here.
     assert!(total >= 20, "only {total} counted instances");
     assert!(
         within as f64 >= 0.75 * total as f64,
