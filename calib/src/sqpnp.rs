@@ -111,14 +111,16 @@ pub(crate) fn sqpnp_starts(
     for &i in &idx[..null_dim] {
         try_start(eig.eigenvectors.column(i).into_owned(), &mut best);
     }
-    for &i in idx[null_dim..].iter().filter(|_| more_starts) {
-        if best
-            .as_ref()
-            .is_some_and(|b| b.0 <= 3.0 * eig.eigenvalues[i])
-        {
-            break;
+    if more_starts {
+        for &i in &idx[null_dim..] {
+            if best
+                .as_ref()
+                .is_some_and(|b| b.0 <= 3.0 * eig.eigenvalues[i])
+            {
+                break;
+            }
+            try_start(eig.eigenvectors.column(i).into_owned(), &mut best);
         }
-        try_start(eig.eigenvectors.column(i).into_owned(), &mut best);
     }
     let (_, r) = best.ok_or_else(|| {
         CalibError::Solver("SQPnP: no solution with the points in front of the camera".into())
@@ -227,16 +229,20 @@ fn sqp_step(omega: &M9, r: &V9) -> Option<V9> {
         d0.axpy(x[k], &q[k], 1.0);
     }
     // Null space: the projector's columns with the largest parts outside what is taken.
+    let projected: [V9; 9] = std::array::from_fn(|i| {
+        let mut v = V9::zeros();
+        v[i] = 1.0;
+        for qj in &q {
+            v.axpy(-qj[i], qj, 1.0);
+        }
+        v
+    });
     let mut null = [V9::zeros(); 3];
     let mut used = [false; 9];
     for k in 0..3 {
         let mut pick: Option<(usize, V9, f64)> = None;
         for i in (0..9).filter(|&i| !used[i]) {
-            let mut v = V9::zeros();
-            v[i] = 1.0;
-            for qj in &q {
-                v.axpy(-qj[i], qj, 1.0);
-            }
+            let mut v = projected[i];
             for nj in &null[..k] {
                 let c = nj.dot(&v);
                 v.axpy(-c, nj, 1.0);

@@ -357,9 +357,9 @@ pub fn slide_motion(
 /// motions unobserved with (near) equal, zero eigenvalues: the slide along its axis and the
 /// turn about it. The eigen-solver may return any orthonormal pair of that plane, and which
 /// one depends on the rounding of the information matrix's parallel sum: the unit test below
-/// once found the patch's slide mixed with its turn, in one run of four. The slide is the motion of that plane with
-/// the least rotation part: the smaller eigenvector of the 2 × 2 Gram matrix of the two
-/// rotation parts.
+/// once found the patch's slide mixed with its turn, in one run of four. The slide is the
+/// motion of that plane with the least rotation part: the smaller eigenvector of the 2 × 2
+/// Gram matrix of the two rotation parts.
 fn purest_translation(a: &WeakMotion, b: &WeakMotion) -> WeakMotion {
     let g = nalgebra::Matrix2::new(
         a.rotation.norm_squared(),
