@@ -14,12 +14,17 @@
 //!   both timed from the capture's cloud (scene preparation included) in a work volume about
 //!   the part's placement region, as a job crops it.
 //!
+//! Each instance the localize stage from the estimate missed is listed, with its distance from
+//! the camera, its estimate's error and what became of it.
+//!
 //! Timed per image: the inference alone (preprocessing and the network, `Estimator::infer`) and
 //! the detection (inference and decoding, `Estimator::detect`), each run on its own.
 //!
 //! `cargo bench --workspace --locked --bench estimator` (`ESTIMATOR_BENCH_SCENES`, default
 //! 200; `ESTIMATOR_MODEL`, default `assets/models/estimator.onnx`; `ESTIMATOR_BENCH_ICP=0`
-//! skips the two localize runs, for the estimate's figures alone in minutes).
+//! skips the two localize runs, for the estimate's figures alone in minutes;
+//! `ESTIMATOR_BENCH_GLOBAL=0` skips only global registration alone, whose figures do not depend
+//! on the model, for the after-ICP figures in a third of the time).
 
 use cell::jobs::localize::{build_part, locate, EstimateInput, Located};
 use cell::pose::estimator::Estimator;
@@ -34,6 +39,9 @@ const SEED: u64 = 7000;
 
 struct Row {
     part: String,
+    /// The image's index and the part's distance from the camera (m).
+    scene: usize,
+    distance_m: f64,
     visib_fract: f64,
     /// Estimate error (mm, deg) and ADD-S (fraction of the diameter); None: not detected.
     initial: Option<(f64, f64, f64)>,
@@ -78,6 +86,7 @@ fn localize_both(
     crop: ([f64; 3], [f64; 3]),
     est: &Estimator,
     t_base_part: &Isometry3<f64>,
+    with_global: bool,
 ) -> (Option<(f64, f64, f64, bool)>, f64, Option<(f64, f64)>, f64) {
     let t = Instant::now();
     let learned = locate(
@@ -96,6 +105,9 @@ fn localize_both(
         .as_ref()
         .is_ok_and(|l| l.initial.source == "learned estimate");
     let learned = error(&learned, t_base_part).map(|(m, r)| (m, r, learned_s, used));
+    if !with_global {
+        return (learned, learned_s, None, 0.0);
+    }
     let t = Instant::now();
     let global = locate(
         part,
@@ -166,6 +178,7 @@ fn main() {
         .collect();
 
     let with_icp = std::env::var("ESTIMATOR_BENCH_ICP").map_or(true, |v| v != "0");
+    let with_global = std::env::var("ESTIMATOR_BENCH_GLOBAL").map_or(true, |v| v != "0");
     let mut rows = Vec::new();
     let mut infer_ms = Vec::new();
     let mut detect_ms = Vec::new();
@@ -199,12 +212,22 @@ fn main() {
                 (m * 1e3, r.to_degrees(), adds / part.diameter())
             });
             let (learned, learned_s, global, global_s) = if with_icp {
-                localize_both(part, c, &im.t_base_camera, crops[pi], &est, &t_base_part)
+                localize_both(
+                    part,
+                    c,
+                    &im.t_base_camera,
+                    crops[pi],
+                    &est,
+                    &t_base_part,
+                    with_global,
+                )
             } else {
                 (None, 0.0, None, 0.0)
             };
             rows.push(Row {
                 part: pl.part.clone(),
+                scene: i,
+                distance_m: pl.t_camera_part.translation.vector.norm(),
                 visib_fract,
                 initial,
                 learned,
@@ -288,14 +311,53 @@ fn main() {
                 println!("{estimate}");
                 continue;
             }
-            println!(
-                "{estimate} | after ICP ≤ 0.5 mm/0.1°: {} (estimate used in {}) | global registration ≤ 0.5 mm/0.1°: {} | localize from the estimate {:.3} s/instance, global {:.3} s: ratio {:.2}×",
+            let after_icp = format!(
+                "{estimate} | after ICP ≤ 0.5 mm/0.1°: {} (estimate used in {}) | localize from the estimate {:.3} s/instance",
                 pct(learned_ok, n),
                 pct(used, n),
-                pct(global_ok, n),
                 tl / n as f64,
+            );
+            if !with_global {
+                println!("{after_icp} | global registration alone: not run");
+                continue;
+            }
+            println!(
+                "{after_icp} | global registration ≤ 0.5 mm/0.1°: {}, {:.3} s/instance: ratio {:.2}×",
+                pct(global_ok, n),
                 tg / n as f64,
                 tg / tl,
+            );
+        }
+    }
+    if with_icp {
+        // Each instance the localize stage from the estimate missed, to tell a near miss
+        // (refined, but not to the bar) from a wrong pose or none.
+        println!("missed after ICP (scene, part, distance, estimate error, result):");
+        for r in &rows {
+            let Some((m, d, _, used)) = r.learned else {
+                println!(
+                    "  {} {} {:.2} m | estimate {} | not located",
+                    r.scene,
+                    r.part,
+                    r.distance_m,
+                    r.initial
+                        .map_or("none".into(), |(m, d, _)| format!("{m:.1} mm / {d:.1}°"))
+                );
+                continue;
+            };
+            if m <= 0.5 && d <= 0.1 {
+                continue;
+            }
+            println!(
+                "  {} {} {:.2} m | estimate {} | {:.3} mm / {:.3}° from the {}",
+                r.scene,
+                r.part,
+                r.distance_m,
+                r.initial
+                    .map_or("none".into(), |(m, d, _)| format!("{m:.1} mm / {d:.1}°")),
+                m,
+                d,
+                if used { "estimate" } else { "fallback" }
             );
         }
     }
