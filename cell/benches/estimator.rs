@@ -42,6 +42,8 @@ struct Row {
     /// The image's index and the part's distance from the camera (m).
     scene: usize,
     distance_m: f64,
+    /// Whether the scene's view aims at this part (`sim::dataset::Image::aimed_at`).
+    aimed: bool,
     visib_fract: f64,
     /// Estimate error (mm, deg) and ADD-S (fraction of the diameter); None: not detected.
     initial: Option<(f64, f64, f64)>,
@@ -196,7 +198,7 @@ fn main() {
             .detect(&c.intensity, &c.depth, w, h, &c.intrinsics)
             .unwrap_or_else(|e| panic!("{e}"));
         detect_ms.push(t.elapsed().as_secs_f64() * 1e3);
-        for pl in &im.placed {
+        for (k, pl) in im.placed.iter().enumerate() {
             let visible = pl.mask_visib.iter().filter(|&&m| m).count();
             let silhouette = pl.mask.iter().filter(|&&m| m).count();
             let visib_fract = visible as f64 / silhouette.max(1) as f64;
@@ -228,6 +230,7 @@ fn main() {
                 part: pl.part.clone(),
                 scene: i,
                 distance_m: pl.t_camera_part.translation.vector.norm(),
+                aimed: im.aimed_at == Some(k),
                 visib_fract,
                 initial,
                 learned,
@@ -329,6 +332,40 @@ fn main() {
             );
         }
     }
+    // The bars are per scene: each view aims at one part, the one to locate, from
+    // 1.1-2.2 of its diameters (at most 1.8 m). Counted here: that part, when it passes the
+    // visibility criteria above (a view can aim at a part a distractor then hides).
+    let aimed: Vec<&Row> = rows.iter().filter(|r| r.aimed).collect();
+    let n = aimed.len();
+    let within = aimed
+        .iter()
+        .filter(|r| r.initial.is_some_and(|(m, d, _)| m <= 30.0 && d <= 15.0))
+        .count();
+    let adds = aimed
+        .iter()
+        .filter(|r| r.initial.is_some_and(|(_, _, a)| a < 0.1))
+        .count();
+    let mut line = format!(
+        "per scene, the part its view aims at: {n} of {scenes} scenes counted | estimate within 30 mm/15°: {} | ADD-S < 10 % diameter: {}",
+        pct(within, n),
+        pct(adds, n)
+    );
+    if with_icp {
+        let fine = aimed
+            .iter()
+            .filter(|r| r.learned.is_some_and(|l| l.0 <= 0.5 && l.1 <= 0.1))
+            .count();
+        line += &format!(" | after ICP ≤ 0.5 mm/0.1°: {}", pct(fine, n));
+    }
+    for name in &names {
+        let r: Vec<&&Row> = aimed.iter().filter(|r| r.part == *name).collect();
+        let ok = r
+            .iter()
+            .filter(|r| r.initial.is_some_and(|(m, d, _)| m <= 30.0 && d <= 15.0))
+            .count();
+        line += &format!(" | {name}: {}", pct(ok, r.len()));
+    }
+    println!("{line}");
     if with_icp {
         // Each instance the localize stage from the estimate missed, to tell a near miss
         // (refined, but not to the bar) from a wrong pose or none.
@@ -336,9 +373,10 @@ fn main() {
         for r in &rows {
             let Some((m, d, _, used)) = r.learned else {
                 println!(
-                    "  {} {} {:.2} m | estimate {} | not located",
+                    "  {} {}{} {:.2} m | estimate {} | not located",
                     r.scene,
                     r.part,
+                    if r.aimed { " (aimed at)" } else { "" },
                     r.distance_m,
                     r.initial
                         .map_or("none".into(), |(m, d, _)| format!("{m:.1} mm / {d:.1}°"))
@@ -349,9 +387,10 @@ fn main() {
                 continue;
             }
             println!(
-                "  {} {} {:.2} m | estimate {} | {:.3} mm / {:.3}° from the {}",
+                "  {} {}{} {:.2} m | estimate {} | {:.3} mm / {:.3}° from the {}",
                 r.scene,
                 r.part,
+                if r.aimed { " (aimed at)" } else { "" },
                 r.distance_m,
                 r.initial
                     .map_or("none".into(), |(m, d, _)| format!("{m:.1} mm / {d:.1}°")),

@@ -7,7 +7,7 @@ use cell_types::cell::CellDescription;
 use nalgebra::{Matrix3, Point3, Vector3};
 use programs::mesh::TriMesh;
 use serde_json::Value;
-use sim::dataset::{generate, DatasetConfig};
+use sim::dataset::{generate, DatasetConfig, Generator};
 use sim::sensors::MeshBvh;
 use std::path::{Path, PathBuf};
 
@@ -218,6 +218,45 @@ fn an_image_depends_only_on_the_seed_and_its_index() {
     assert_ne!(gb["1"], gb["2"]);
     let _ = std::fs::remove_dir_all(&a);
     let _ = std::fs::remove_dir_all(&b);
+}
+
+#[test]
+fn each_view_aims_at_a_placed_part_from_at_most_1_8_m() {
+    let gen = Generator::new(
+        &demo_cell(),
+        &DatasetConfig {
+            scenes: 12,
+            seed: 3,
+            scale: 0.1,
+            ..DatasetConfig::default()
+        },
+    )
+    .unwrap();
+    let mut aimed = 0;
+    for i in 0..12 {
+        let im = gen.image(i);
+        let Some(k) = im.aimed_at else {
+            assert!(
+                im.placed.is_empty(),
+                "image {i}: parts placed but none aimed at"
+            );
+            continue;
+        };
+        aimed += 1;
+        let t = im.placed[k].t_camera_part.translation.vector;
+        // The view looks at the part's origin moved by up to 8 cm sideways and 10 cm up, from
+        // 0.45-1.8 m: the origin is that close to the optical axis, in front of the camera.
+        let offset = (0.08f64.powi(2) * 2.0 + 0.1f64.powi(2)).sqrt();
+        assert!(
+            t.norm() <= 1.8 + offset
+                && t.norm() >= 0.45 - offset
+                && t.z > 0.0
+                && t.xy().norm() <= offset + 1e-9,
+            "image {i}: the aimed-at {} is at {t:?}",
+            im.placed[k].part
+        );
+    }
+    assert!(aimed >= 8, "only {aimed} of 12 images placed a part");
 }
 
 #[test]

@@ -307,6 +307,9 @@ pub struct Image {
     /// `T_base_camera`.
     pub t_base_camera: Isometry3<f64>,
     pub placed: Vec<Placed>,
+    /// Index in `placed` of the part the camera looks at (within 1.8 m); `None` when no part
+    /// was placed and it looks at the cart.
+    pub aimed_at: Option<usize>,
 }
 
 /// Seed of image `index`: a counter-based mix, so images are independent of thread order.
@@ -521,12 +524,13 @@ fn render_image(s: &Setup, seed: u64, index: usize) -> Image {
         ));
     }
     // Camera.
-    let (looked_at, target) = if placed_parts.is_empty() {
+    let (looked_at, target, aimed_at) = if placed_parts.is_empty() {
         let p = &s.parts[rng.random_range(0..s.parts.len())];
-        (p, p.around.translation.vector)
+        (p, p.around.translation.vector, None)
     } else {
-        let (pi, t, _) = placed_parts[rng.random_range(0..placed_parts.len())];
-        (&s.parts[pi], t.translation.vector)
+        let k = rng.random_range(0..placed_parts.len());
+        let (pi, t, _) = placed_parts[k];
+        (&s.parts[pi], t.translation.vector, Some(k))
     };
     let distance = (looked_at.diameter * rng.random_range(CAMERA_DISTANCE.0..CAMERA_DISTANCE.1))
         .clamp(CAMERA_RANGE.0, CAMERA_RANGE.1);
@@ -612,6 +616,7 @@ fn render_image(s: &Setup, seed: u64, index: usize) -> Image {
         depth,
         t_base_camera,
         placed,
+        aimed_at,
     }
 }
 
