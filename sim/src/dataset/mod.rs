@@ -307,8 +307,8 @@ pub struct Image {
     /// `T_base_camera`.
     pub t_base_camera: Isometry3<f64>,
     pub placed: Vec<Placed>,
-    /// Index in `placed` of the part the camera looks at (within 1.8 m); `None` when no part
-    /// was placed and it looks at the cart.
+    /// Index in `placed` of the part the camera looks at (at a point within 15 cm of its
+    /// origin, from 0.45-1.8 m); `None` when no part was placed and it looks at the cart.
     pub aimed_at: Option<usize>,
 }
 
