@@ -56,6 +56,25 @@ struct Row {
     global_s: f64,
 }
 
+impl Row {
+    /// The bars, one instance at a time: the estimate within 30 mm / 15°, its ADD-S
+    /// under a tenth of the diameter, the localize stage from it within 0.5 mm / 0.1°.
+    fn estimate_within(&self) -> bool {
+        self.initial.is_some_and(|(m, d, _)| m <= 30.0 && d <= 15.0)
+    }
+    fn adds_within(&self) -> bool {
+        self.initial.is_some_and(|(_, _, a)| a < 0.1)
+    }
+    fn refined_within(&self) -> bool {
+        fine(self.learned.map(|(m, d, _, _)| (m, d)))
+    }
+}
+
+/// A localization's error (mm, deg) within 0.5 mm / 0.1°; `None` (not located) is not.
+fn fine(error: Option<(f64, f64)>) -> bool {
+    error.is_some_and(|(m, d)| m <= 0.5 && d <= 0.1)
+}
+
 fn pct(n: usize, of: usize) -> String {
     format!("{n}/{of} ({:.1} %)", 100.0 * n as f64 / of.max(1) as f64)
 }
@@ -285,19 +304,9 @@ fn main() {
                 continue;
             }
             let n = r.len();
-            let init_ok = r
-                .iter()
-                .filter(|r| r.initial.is_some_and(|(m, d, _)| m <= 30.0 && d <= 15.0))
-                .count();
-            let adds_init = r
-                .iter()
-                .filter(|r| r.initial.is_some_and(|(_, _, a)| a < 0.1))
-                .count();
-            let fine = |e: Option<(f64, f64)>| e.is_some_and(|(m, d)| m <= 0.5 && d <= 0.1);
-            let learned_ok = r
-                .iter()
-                .filter(|r| fine(r.learned.map(|l| (l.0, l.1))))
-                .count();
+            let init_ok = r.iter().filter(|r| r.estimate_within()).count();
+            let adds_init = r.iter().filter(|r| r.adds_within()).count();
+            let learned_ok = r.iter().filter(|r| r.refined_within()).count();
             let used = r.iter().filter(|r| r.learned.is_some_and(|l| l.3)).count();
             let global_ok = r.iter().filter(|r| fine(r.global)).count();
             let tl: f64 = r.iter().map(|r| r.learned_s).sum();
@@ -337,32 +346,20 @@ fn main() {
     // visibility criteria above (a view can aim at a part a distractor then hides).
     let aimed: Vec<&Row> = rows.iter().filter(|r| r.aimed).collect();
     let n = aimed.len();
-    let within = aimed
-        .iter()
-        .filter(|r| r.initial.is_some_and(|(m, d, _)| m <= 30.0 && d <= 15.0))
-        .count();
-    let adds = aimed
-        .iter()
-        .filter(|r| r.initial.is_some_and(|(_, _, a)| a < 0.1))
-        .count();
+    let within = aimed.iter().filter(|r| r.estimate_within()).count();
+    let adds = aimed.iter().filter(|r| r.adds_within()).count();
     let mut line = format!(
         "per scene, the part its view aims at: {n} of {scenes} scenes counted | estimate within 30 mm/15°: {} | ADD-S < 10 % diameter: {}",
         pct(within, n),
         pct(adds, n)
     );
     if with_icp {
-        let fine = aimed
-            .iter()
-            .filter(|r| r.learned.is_some_and(|l| l.0 <= 0.5 && l.1 <= 0.1))
-            .count();
-        line += &format!(" | after ICP ≤ 0.5 mm/0.1°: {}", pct(fine, n));
+        let refined = aimed.iter().filter(|r| r.refined_within()).count();
+        line += &format!(" | after ICP ≤ 0.5 mm/0.1°: {}", pct(refined, n));
     }
     for name in &names {
         let r: Vec<&&Row> = aimed.iter().filter(|r| r.part == *name).collect();
-        let ok = r
-            .iter()
-            .filter(|r| r.initial.is_some_and(|(m, d, _)| m <= 30.0 && d <= 15.0))
-            .count();
+        let ok = r.iter().filter(|r| r.estimate_within()).count();
         line += &format!(" | {name}: {}", pct(ok, r.len()));
     }
     println!("{line}");
@@ -370,33 +367,19 @@ fn main() {
         // Each instance the localize stage from the estimate missed, to tell a near miss
         // (refined, but not to the bar) from a wrong pose or none.
         println!("missed after ICP (scene, part, distance, estimate error, result):");
-        for r in &rows {
-            let Some((m, d, _, used)) = r.learned else {
-                println!(
-                    "  {} {}{} {:.2} m | estimate {} | not located",
-                    r.scene,
-                    r.part,
-                    if r.aimed { " (aimed at)" } else { "" },
-                    r.distance_m,
-                    r.initial
-                        .map_or("none".into(), |(m, d, _)| format!("{m:.1} mm / {d:.1}°"))
-                );
-                continue;
-            };
-            if m <= 0.5 && d <= 0.1 {
-                continue;
-            }
+        for r in rows.iter().filter(|r| !r.refined_within()) {
+            let result = r.learned.map_or("not located".into(), |(m, d, _, used)| {
+                let from = if used { "estimate" } else { "fallback" };
+                format!("{m:.3} mm / {d:.3}° from the {from}")
+            });
             println!(
-                "  {} {}{} {:.2} m | estimate {} | {:.3} mm / {:.3}° from the {}",
+                "  {} {}{} {:.2} m | estimate {} | {result}",
                 r.scene,
                 r.part,
                 if r.aimed { " (aimed at)" } else { "" },
                 r.distance_m,
                 r.initial
-                    .map_or("none".into(), |(m, d, _)| format!("{m:.1} mm / {d:.1}°")),
-                m,
-                d,
-                if used { "estimate" } else { "fallback" }
+                    .map_or("none".into(), |(m, d, _)| format!("{m:.1} mm / {d:.1}°"))
             );
         }
     }
