@@ -24,7 +24,9 @@
 //! 200; `ESTIMATOR_MODEL`, default `assets/models/estimator.onnx`; `ESTIMATOR_BENCH_ICP=0`
 //! skips the two localize runs, for the estimate's figures alone in minutes;
 //! `ESTIMATOR_BENCH_GLOBAL=0` skips only global registration alone, whose figures do not depend
-//! on the model, for the after-ICP figures in a third of the time).
+//! on the model, for the after-ICP figures in a third of the time; `ESTIMATOR_BENCH_ONLY=34,55`
+//! runs only those images, and `RUST_LOG=cell::pose=debug` logs the pose pipeline's steps, to
+//! examine one miss).
 
 use cell::jobs::localize::{build_part, locate, EstimateInput, Located};
 use cell::pose::estimator::Estimator;
@@ -200,11 +202,29 @@ fn main() {
 
     let with_icp = std::env::var("ESTIMATOR_BENCH_ICP").map_or(true, |v| v != "0");
     let with_global = std::env::var("ESTIMATOR_BENCH_GLOBAL").map_or(true, |v| v != "0");
+    let only: Option<Vec<usize>> = std::env::var("ESTIMATOR_BENCH_ONLY").ok().map(|v| {
+        v.split(',')
+            .map(|i| {
+                i.trim()
+                    .parse()
+                    .unwrap_or_else(|_| panic!("ESTIMATOR_BENCH_ONLY: {i:?} is not an image index"))
+            })
+            .collect()
+    });
+    if std::env::var_os("RUST_LOG").is_some() {
+        tracing_subscriber::fmt()
+            .with_env_filter(tracing_subscriber::EnvFilter::from_default_env())
+            .with_writer(std::io::stderr)
+            .init();
+    }
     let mut rows = Vec::new();
     let mut infer_ms = Vec::new();
     let mut detect_ms = Vec::new();
     let t_all = Instant::now();
     for i in 0..scenes {
+        if only.as_ref().is_some_and(|o| !o.contains(&i)) {
+            continue;
+        }
         let im = gen.image(i);
         let c = &im.capture;
         let (w, h) = (c.width as usize, c.height as usize);

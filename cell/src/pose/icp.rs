@@ -511,6 +511,7 @@ fn step(
     normals: Option<&Vec<[f32; 3]>>,
     t: &Isometry3<f64>,
     corr: &[Corr],
+    held: Option<&HeldMotion>,
 ) -> Option<Isometry3<f64>> {
     let (method, kernel, point_weight) = (layer.method, layer.kernel, layer.point_weight);
     let moved = |c: &Corr| (t * Point3::from(v3(&model.points[c.src as usize]))).coords;
@@ -592,7 +593,7 @@ fn step(
                     || (Matrix6::zeros(), Vector6::zeros()),
                     |a, b| (a.0 + b.0, a.1 + b.1),
                 );
-            solve_about(&mirror_upper(&h), &g, &centroid)
+            solve_about(&mirror_upper(&h), &g, &centroid, held)
         }
     }
 }
@@ -654,17 +655,32 @@ fn mirror_upper(h: &Matrix6<f64>) -> Matrix6<f64> {
     full
 }
 
+/// How stiffly a held motion is held: its penalty over the trace of the normal equations.
+const HOLD_STIFFNESS: f64 = 1e6;
+
 /// The Gauss-Newton update for normal equations `H ξ = −g` in ξ = (ω, v), linearised about
-/// `centroid` (p ↦ p + ω×(p − centroid) + v), as a transform applied on the left.
+/// `centroid` (p ↦ p + ω×(p − centroid) + v), as a transform applied on the left; with no
+/// component along `held` (a stiff penalty on it: the update is then the least-squares one
+/// constrained to the other motions, to a part in [`HOLD_STIFFNESS`]).
 fn solve_about(
     h: &Matrix6<f64>,
     g: &Vector6<f64>,
     centroid: &Vector3<f64>,
+    held: Option<&HeldMotion>,
 ) -> Option<Isometry3<f64>> {
     // Levenberg-Marquardt damping: a directly overhead view of flat faces leaves some
     // directions weakly observed; the damping keeps those steps finite and small.
     let lambda = 1e-6 * h.trace() / 6.0;
-    let hd = h + Matrix6::identity() * lambda;
+    let mut hd = h + Matrix6::identity() * lambda;
+    if let Some(m) = held {
+        // The held twist about the centroid: its velocity there is the centre's plus
+        // ω × (c − centre).
+        let v = m.velocity + m.omega.cross(&(centroid - m.center));
+        let d = Vector6::new(m.omega.x, m.omega.y, m.omega.z, v.x, v.y, v.z);
+        if let Some(d) = d.try_normalize(1e-12) {
+            hd += d * d.transpose() * (HOLD_STIFFNESS * h.trace());
+        }
+    }
     let xi = hd.cholesky().map(|c| c.solve(&(-g)))?;
     let omega = Vector3::new(xi[0], xi[1], xi[2]);
     let v = Vector3::new(xi[3], xi[4], xi[5]);
@@ -725,6 +741,7 @@ fn point_to_plane_pass(
     t: &Isometry3<f64>,
     reference_model: &Vector3<f64>,
     known: &mut [Known],
+    held: Option<&HeldMotion>,
 ) -> (Option<Isometry3<f64>>, usize, f64) {
     let (kernel, point_weight) = (layer.kernel, layer.point_weight);
     let max = layer.max_distance as f32;
@@ -782,7 +799,7 @@ fn point_to_plane_pass(
         .copy_from(&skew(&(centroid - reference)));
     let h = m6.transpose() * mirror_upper(&sums.h) * m6;
     let g = m6.transpose() * sums.g;
-    (solve_about(&h, &g, &centroid), sums.count, rmse)
+    (solve_about(&h, &g, &centroid, held), sums.count, rmse)
 }
 
 /// Rotation maximising tr(Rᵀ H) for H = Σ q pᵀ (proper, det +1).
@@ -821,6 +838,15 @@ fn stats(corr: &[Corr], visible: usize) -> (f64, f64) {
     )
 }
 
+/// A rigid motion a registration leaves where it is: the twist of angular velocity `omega`
+/// that moves the point `center` with `velocity` (scene frame; any scale).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct HeldMotion {
+    pub center: Vector3<f64>,
+    pub omega: Vector3<f64>,
+    pub velocity: Vector3<f64>,
+}
+
 /// Register `model` to `target` starting from `t_scene_model_init`, layer by layer.
 /// With a `view`, each layer uses only the model points visible at its starting pose.
 pub fn register(
@@ -830,6 +856,29 @@ pub fn register(
     layers: &[Layer],
     convergence: &Convergence,
     view: Option<&View>,
+) -> Result<IcpResult, IcpError> {
+    register_holding(
+        model,
+        target,
+        t_scene_model_init,
+        layers,
+        convergence,
+        view,
+        None,
+    )
+}
+
+/// [`register`], with no update along `held` (point-to-plane and generalized layers): a
+/// motion the visible surface does not observe, which ICP would otherwise drift along on the
+/// smallest systematic residuals (the door's slide along its skin's axis, [`super::slide`]).
+pub fn register_holding(
+    model: &Model,
+    target: &Target,
+    t_scene_model_init: &Isometry3<f64>,
+    layers: &[Layer],
+    convergence: &Convergence,
+    view: Option<&View>,
+    held: Option<&HeldMotion>,
 ) -> Result<IcpResult, IcpError> {
     if target.points.is_empty() {
         return Err(IcpError::Empty("scene"));
@@ -875,6 +924,7 @@ pub fn register(
                     &t,
                     &reference_model,
                     &mut known,
+                    held,
                 );
                 if found < 6 {
                     return Err(IcpError::TooFewCorrespondences {
@@ -915,7 +965,7 @@ pub fn register(
                 });
             }
             let (_, rmse) = stats(&corr, visible.len());
-            let Some(dt) = step(layer, model, target, normals, &t, &corr) else {
+            let Some(dt) = step(layer, model, target, normals, &t, &corr, held) else {
                 break;
             };
             t = dt * t;
@@ -1078,5 +1128,79 @@ mod tests {
         );
         // A 10 mm layer is wide by default.
         assert!(!Layer::new(0.01, 10, Method::PointToPlane).is_fine());
+    }
+
+    /// Point-to-plane normal equations of a featureless cylinder patch (radius 2 m, axis
+    /// along y through (0, 0, −2), 0.6 × 0.7 m about the origin), linearised about the origin.
+    fn cylinder_patch_h() -> Matrix6<f64> {
+        let (mut h, mut g) = (Matrix6::zeros(), Vector6::zeros());
+        for i in -30..=30 {
+            let a = i as f64 * 0.01 / 2.0;
+            for j in -35..=35 {
+                let p = Vector3::new(2.0 * a.sin(), j as f64 * 0.01, 2.0 * a.cos() - 2.0);
+                let n = Vector3::new(a.sin(), 0.0, a.cos());
+                add_point_to_plane(&mut h, &mut g, &p, &p, &n, &p, Kernel::None, 0.0);
+            }
+        }
+        mirror_upper(&h)
+    }
+
+    #[test]
+    fn a_held_motion_is_not_updated_and_the_rest_is_solved() {
+        let h = cylinder_patch_h();
+        // Unobserved: the slide along the axis, and the turn about it.
+        let slide = Vector6::new(0.0, 0.0, 0.0, 0.0, 1.0, 0.0);
+        assert!((h * slide).norm() < 1e-9);
+        // A correction the patch observes (a tilt about x and a lift), and a gradient along
+        // the slide such as a few tilted normals at the skin's end leave.
+        let truth = Vector6::new(1e-3, 0.0, -2e-4, 0.0, 0.0, 2e-3);
+        let g = -(h * truth) + slide * 1e-6;
+        // Held: the slide of the point (0.1, 0.2, 0.3) along y (scaled, as a weak motion is).
+        let held = HeldMotion {
+            center: Vector3::new(0.1, 0.2, 0.3),
+            omega: Vector3::zeros(),
+            velocity: Vector3::new(0.0, -0.5, 0.0),
+        };
+        let dt = solve_about(&h, &g, &Vector3::zeros(), Some(&held)).unwrap();
+        let (omega, v) = (dt.rotation.scaled_axis(), dt.translation.vector);
+        assert!(v.y.abs() < 1e-9, "slid {:e} m", v.y);
+        let err_w = (omega - truth.fixed_rows::<3>(0)).norm();
+        let err_v = (v - truth.fixed_rows::<3>(3)).norm();
+        assert!(err_w < 1e-6 && err_v < 1e-6, "{err_w:e} rad, {err_v:e} m");
+        // Not held, the same gradient slides it by millimetres in one step (it over the
+        // damping), and by as much again at every step it persists.
+        let free = solve_about(&h, &g, &Vector3::zeros(), None).unwrap();
+        assert!(
+            free.translation.vector.y.abs() > 1e-3,
+            "{}",
+            free.translation.vector
+        );
+    }
+
+    #[test]
+    fn a_held_turn_is_held_about_its_own_axis() {
+        // The turn about the patch's axis, given about a point on it (0, 0.3, −2): about the
+        // origin it is ω = ŷ with v = −ω × (0, 0, −2) = (2, 0, 0) (direction only).
+        let h = cylinder_patch_h();
+        let turn = Vector6::new(0.0, 1.0, 0.0, 2.0, 0.0, 0.0);
+        assert!((h * turn).norm() < 1e-9);
+        let g = turn * 1e-6;
+        let held = HeldMotion {
+            center: Vector3::new(0.0, 0.3, -2.0),
+            omega: Vector3::new(0.0, 0.25, 0.0),
+            velocity: Vector3::zeros(),
+        };
+        let dt = solve_about(&h, &g, &Vector3::zeros(), Some(&held)).unwrap();
+        let xi = Vector6::new(
+            dt.rotation.scaled_axis().x,
+            dt.rotation.scaled_axis().y,
+            dt.rotation.scaled_axis().z,
+            dt.translation.vector.x,
+            dt.translation.vector.y,
+            dt.translation.vector.z,
+        );
+        assert!(xi.norm() < 1e-9, "{xi}");
+        let free = solve_about(&h, &g, &Vector3::zeros(), None).unwrap();
+        assert!(free.translation.vector.norm() > 1e-3);
     }
 }

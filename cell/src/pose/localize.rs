@@ -7,7 +7,8 @@ use super::filter::{self, CropBox};
 use super::freespace::DepthMap;
 use super::global::{register_global, GlobalConfig, GlobalMethod};
 use super::icp::{
-    default_layers, register, Convergence, IcpError, Layer, LayerReport, Model, Target,
+    default_layers, register, register_holding, Convergence, HeldMotion, IcpError, Layer,
+    LayerReport, Model, Target,
 };
 use super::mesh::Mesh;
 use super::normals::estimate_normals;
@@ -564,26 +565,77 @@ fn refine_into(
     Ok(())
 }
 
+/// What [`set_by_surface_end`] found along the pose's slide.
+enum SurfaceEnd {
+    /// No slide to set, or not looked for.
+    NoSlide,
+    /// A slide, and no end of the surface's own within reach of the model's.
+    NotMeasured(slide::WeakMotion),
+    /// A slide, and the end measured (the move kept or not).
+    Measured,
+}
+
 /// The part's layers from `start`, then, when the pose leaves a motion unobserved by ICP (the
 /// door's slide along its axis), the search along it ([`slide`]) and the layers again from
 /// its best pose when that is a gross slide away; scored with the free-space evidence. The
 /// searched pose replaces the first only when it agrees better with the scene and verifies no
 /// worse. `None` when ICP finds too few correspondences.
+///
+/// When that leaves a slide whose end is not measured, the layers may have drifted along it
+/// (on the smallest systematic residuals: from the true pose, the bench's door views far
+/// enough for their skin to carry no end-face correspondences slid 30-210 mm), past the
+/// reach of the end's measurement. Then the same refinement runs again from `start` with ICP
+/// holding the slide ([`super::icp::register_holding`]), so that the slide stays where the
+/// start put it for the search and the end to set; its result replaces the first when the
+/// end is measured there and it verifies no worse.
 fn refine_one(
     part: &Part,
     scene: &PreparedScene,
     start: &Isometry3<f64>,
 ) -> Result<Option<Candidate>, LocalizeError> {
+    let Some((first, end)) = refine_from(part, scene, start, None)? else {
+        return Ok(None);
+    };
+    let SurfaceEnd::NotMeasured(slide) = end else {
+        return Ok(Some(first));
+    };
+    let held = slide.held();
+    let Some((again, SurfaceEnd::Measured)) = refine_from(part, scene, start, Some(&held))? else {
+        return Ok(Some(first));
+    };
+    let better = again.1.fitness >= first.1.fitness - 0.02
+        && again.1.free_space <= first.1.free_space + 0.01;
+    tracing::debug!(
+        part = %part.name,
+        fitness = again.1.fitness,
+        fitness_before = first.1.fitness,
+        free_space = again.1.free_space,
+        free_space_before = first.1.free_space,
+        taken = better,
+        "slide held"
+    );
+    Ok(Some(if better { again } else { first }))
+}
+
+/// [`refine_one`]'s refinement from `start`, with ICP holding `held` when given, and what the
+/// surface-end step found.
+fn refine_from(
+    part: &Part,
+    scene: &PreparedScene,
+    start: &Isometry3<f64>,
+    held: Option<&HeldMotion>,
+) -> Result<Option<(Candidate, SurfaceEnd)>, LocalizeError> {
     let conv = Convergence::default();
     let th = &part.config.thresholds;
     let run = |from: &Isometry3<f64>| -> Result<Option<Candidate>, LocalizeError> {
-        match register(
+        match register_holding(
             &part.model,
             &scene.target,
             from,
             &part.config.layers,
             &conv,
             Some(&scene.view),
+            held,
         ) {
             Ok(r) => {
                 let sc = score_on(part, scene, &r.t_scene_model);
@@ -614,10 +666,10 @@ fn refine_one(
     // A pose with its surface in measured free space is wrong along an observed motion, which
     // no search along an unobserved one mends.
     if first.1.free_space > th.max_free_space {
-        return Ok(Some(first));
+        return Ok(Some((first, SurfaceEnd::NoSlide)));
     }
     let Some(found) = search(&first.0, true) else {
-        return Ok(Some(first));
+        return Ok(Some((first, SurfaceEnd::NoSlide)));
     };
     // Only a gross slide (more than two sample spacings at the model's centre) is taken; a
     // smaller one is left to ICP. At the plate's placements where few of its walls are in view
@@ -676,8 +728,9 @@ fn score_on(part: &Part, scene: &PreparedScene, t_scene_model: &Isometry3<f64>) 
 
 /// `c` with its slide along a motion ICP cannot see set by the end of the visible surface
 /// ([`surface_end`]), which the search leaves 0.2-8 mm off; `c` as it is when it has no such
-/// motion, no end of its own in view, or when the moved pose verifies worse.
-fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candidate {
+/// motion, no end of its own in view, or when the moved pose verifies worse; and what was
+/// found.
+fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> (Candidate, SurfaceEnd) {
     let th = &part.config.thresholds;
     let Some(slide) = slide::slide_motion(
         &part.model,
@@ -687,7 +740,7 @@ fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candi
         th.inlier_distance,
     ) else {
         tracing::debug!(part = %part.name, "surface end: no slide");
-        return c;
+        return (c, SurfaceEnd::NoSlide);
     };
     let Some(aligned) = surface_end::align_surface_end(
         &part.model,
@@ -698,7 +751,7 @@ fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candi
         th.inlier_distance,
     ) else {
         tracing::debug!(part = %part.name, "surface end: no end measured");
-        return c;
+        return (c, SurfaceEnd::NotMeasured(slide));
     };
     let score = score_on(part, scene, &aligned.t_scene_model);
     let kept = score.fitness >= c.1.fitness - 0.01 && score.free_space <= c.1.free_space + 0.005;
@@ -714,9 +767,9 @@ fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> Candi
         "surface end"
     );
     if kept {
-        (aligned.t_scene_model, score, c.2)
+        ((aligned.t_scene_model, score, c.2), SurfaceEnd::Measured)
     } else {
-        c
+        (c, SurfaceEnd::Measured)
     }
 }
 

@@ -39,6 +39,15 @@ pub struct WeakMotion {
 }
 
 impl WeakMotion {
+    /// The motion, for ICP to hold ([`super::icp::register_holding`]).
+    pub fn held(&self) -> super::icp::HeldMotion {
+        super::icp::HeldMotion {
+            center: self.center,
+            omega: self.rotation / self.radius,
+            velocity: self.translation,
+        }
+    }
+
     /// `t_scene_model` moved by `s` metres along the motion: the screw motion the twist
     /// generates (its exponential), not the twist's first-order step. A surface invariant
     /// under the twist stays on itself at any `s`: the door's turn about its skin's axis, 2 m
