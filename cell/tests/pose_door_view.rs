@@ -159,3 +159,84 @@ fn a_pose_turned_along_the_skin_comes_back_to_the_truth() {
         dr.to_degrees()
     );
 }
+
+/// The door of image 4 of the test seed 6000 (a dataset scene, `sim::dataset`), 1.83 m from
+/// the camera: at one end of its slide its skin reaches 2.28 m deep, past the sensor's 2.0 m
+/// range. Localized from the true pose, the surface-end step took where the capture stops for
+/// the skin's own end and left the door 4.4 mm off; with the view's depth bounded by the
+/// capture's (`prepare_scene`), that end says nothing and the door ends within the bar.
+#[test]
+fn a_far_door_past_the_sensor_range_is_not_set_by_where_the_capture_stops() {
+    use sim::dataset::{placement_spread, DatasetConfig, Generator};
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
+    let cell = CellDescription::load(&path).unwrap();
+    let gen = Generator::new(
+        &cell,
+        &DatasetConfig {
+            scenes: 5,
+            seed: 6000,
+            scale: 1.0,
+            ..DatasetConfig::default()
+        },
+    )
+    .unwrap();
+    let part = build_part(&cell, "door").unwrap();
+    // The estimator benchmark's work volume: the door's placement region grown by its radius.
+    let pl = cell
+        .sim
+        .as_ref()
+        .unwrap()
+        .part_placement
+        .iter()
+        .find(|q| q.part == "door")
+        .unwrap();
+    let c = pl.around.iso().translation.vector;
+    let grow = 0.5 * part.diameter() + 0.05;
+    let (sx, sy) = (
+        placement_spread(pl.spread.translation[0]) + grow,
+        placement_spread(pl.spread.translation[1]) + grow,
+    );
+    let crop = (
+        [c.x - sx, c.y - sy, c.z - 0.05],
+        [c.x + sx, c.y + sy, c.z + part.diameter()],
+    );
+    let im = gen.image(4);
+    let door = im
+        .placed
+        .iter()
+        .find(|p| p.part == "door")
+        .expect("image 4 has the door");
+    let distance = door.t_camera_part.translation.vector.norm();
+    assert!(distance > 1.8, "the door is {distance:.2} m away");
+    let t_base_part = im.t_base_camera * door.t_camera_part;
+    let cap = &im.capture;
+    let scene = prepare_capture(
+        &part,
+        &cap.cloud,
+        Some(&cap.intrinsics),
+        &im.t_base_camera,
+        Some(crop),
+    )
+    .unwrap();
+    let range = scene
+        .view
+        .max_depth
+        .expect("the capture's depth bounds the view");
+    assert!((1.95..2.0).contains(&range), "range {range:.3} m");
+    let loc = localize(&part, &scene, Some(&t_base_part)).unwrap();
+    let (dt, dr) = pose_error(&loc.t_scene_model, &t_base_part);
+    eprintln!(
+        "door {distance:.2} m away: {:.3} mm / {:.4} deg, {:?}, fitness {:.3}",
+        dt * 1e3,
+        dr.to_degrees(),
+        loc.verdict,
+        loc.score.fitness
+    );
+    assert!(loc.verdict.is_found(), "{:?}", loc.verdict);
+    assert!(
+        dt <= 0.5e-3 && dr.to_degrees() <= 0.1,
+        "{:.3} mm / {:.4} deg from the truth (bar 0.5 mm / 0.1 deg)",
+        dt * 1e3,
+        dr.to_degrees()
+    );
+}

@@ -233,14 +233,35 @@ pub fn prepare_scene(
         n
     });
     let target = Target::from_cloud_with(&c, capture_normals.as_deref())?;
+    let mut view = cfg.view.clone();
+    if let Some(deepest) = deepest_depth(cloud, &view) {
+        // Short of the deepest point by two voxels, so that a part reaching past the range
+        // ends in the visible model before it ends in the capture, and that end says nothing.
+        let margin = 2.0 * if cfg.voxel > 0.0 { cfg.voxel } else { 0.002 };
+        let limit = deepest - margin;
+        view.max_depth = Some(view.max_depth.map_or(limit, |d| d.min(limit)));
+    }
     Ok(PreparedScene {
         cloud: c,
         target,
-        view: cfg.view.clone(),
-        depth: depth_map(cloud, &cfg.view, cfg.voxel),
+        depth: depth_map(cloud, &view, cfg.voxel),
+        view,
         surface,
         measured,
     })
+}
+
+/// The largest camera-frame depth (z) of `cloud`'s valid points: the sensor measured nothing
+/// past it, whatever its range. `None` for a cloud without valid points in front of the camera.
+fn deepest_depth(cloud: &PointCloud, view: &View) -> Option<f64> {
+    let t_camera_scene = view.t_scene_camera.inverse();
+    let deepest = cloud
+        .points
+        .par_iter()
+        .filter(|p| p.iter().all(|v| v.is_finite()))
+        .map(|p| (t_camera_scene * nalgebra::Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)).z)
+        .reduce(|| f64::NEG_INFINITY, f64::max);
+    (deepest > 0.0).then_some(deepest)
 }
 
 /// The capture's normals (averaged per voxel by the downsampling) made unit and turned toward

@@ -445,6 +445,17 @@ mod tests {
         stride: usize,
         sigma: f64,
     ) -> Vec<[f32; 3]> {
+        capture_within(view, t_scene_model, stride, sigma, f64::INFINITY)
+    }
+
+    /// [`capture`] by a sensor that measures nothing deeper than `range` (camera-frame z).
+    fn capture_within(
+        view: &View,
+        t_scene_model: &Isometry3<f64>,
+        stride: usize,
+        sigma: f64,
+        range: f64,
+    ) -> Vec<[f32; 3]> {
         let k = view.image.as_ref().unwrap();
         let (w, h) = (k.width.unwrap() as usize, k.height.unwrap() as usize);
         let mut s = 7u64;
@@ -468,7 +479,7 @@ mod tests {
             );
             let r = -o.z / dm.z;
             let hit = o + dm * r;
-            if hit.x.abs() <= 0.2 && (-0.3..=0.25).contains(&hit.y) {
+            if hit.x.abs() <= 0.2 && (-0.3..=0.25).contains(&hit.y) && d.z * r <= range {
                 let q = view.t_scene_camera * Point3::from(d * (r + sigma * gauss()));
                 pts.push([q.x as f32, q.y as f32, q.z as f32]);
             }
@@ -514,6 +525,49 @@ mod tests {
                 assert_eq!(a.ends, 1);
             }
         }
+    }
+
+    #[test]
+    fn an_end_cut_by_the_sensor_range_is_not_taken_for_the_surface_end() {
+        // The strip seen along y (no turn about the vertical: the range cuts it square to y),
+        // its end at y = -0.3 the deepest part of it; the sensor's range stops the capture at
+        // y = -0.295 instead.
+        let model = random_strip(60_000, 0.25, 3);
+        let mut view = view();
+        view.t_scene_camera = Isometry3::translation(0.0, 0.1, 0.45)
+            * Isometry3::rotation(Vector3::x() * std::f64::consts::PI)
+            * Isometry3::rotation(Vector3::x() * -30f64.to_radians());
+        let depth_at =
+            |view: &View, y: f64| (view.t_scene_camera.inverse() * Point3::new(0.0, y, 0.0)).z;
+        assert!(depth_at(&view, -0.3) > depth_at(&view, 0.0));
+        let range = depth_at(&view, -0.295);
+        let scene = capture_within(&view, &Isometry3::identity(), 1, 0.0, range);
+        let start = Isometry3::translation(0.0, 0.0015, 0.0);
+        // Told nothing of the range, the step takes where the capture stops for the strip's
+        // end and moves the strip 5 mm off the truth.
+        let a = align_surface_end(&model, &scene, &start, &view, &along_y(), 0.002)
+            .expect("an end is measured where the capture stops");
+        assert!(
+            (a.t_scene_model.translation.y - 0.005).abs() < 0.5e-3,
+            "{a:?}"
+        );
+        // With the range short of the deepest measured point (as `prepare_scene` sets it), the
+        // visible model ends first, the strip runs on past it, and neither end says anything.
+        view.max_depth = Some(range - 0.002);
+        assert_eq!(
+            align_surface_end(&model, &scene, &start, &view, &along_y(), 0.002),
+            None
+        );
+        // A range past the end changes nothing: the end is measured as without one.
+        let whole = capture(&view, &Isometry3::identity(), 1, 0.0);
+        view.max_depth = None;
+        let unbounded = align_surface_end(&model, &whole, &start, &view, &along_y(), 0.002)
+            .expect("the end at y = -0.3 is measured");
+        view.max_depth = Some(depth_at(&view, -0.31));
+        assert_eq!(
+            align_surface_end(&model, &whole, &start, &view, &along_y(), 0.002),
+            Some(unbounded)
+        );
     }
 
     #[test]

@@ -25,6 +25,10 @@ pub struct View {
     /// points beyond the image edge would otherwise pair with the scene's points along that
     /// edge in the wide ICP layers and pull the part toward the middle of the view.
     pub image: Option<Intrinsics>,
+    /// Model points deeper than this (camera-frame z, m) are not visible: the sensor measures
+    /// nothing past its range, so a part reaching beyond it ends there in the capture, not at
+    /// its own edge. `None`: no limit.
+    pub max_depth: Option<f64>,
 }
 
 impl Default for View {
@@ -34,6 +38,7 @@ impl Default for View {
             bin: None,
             depth_tolerance: None,
             image: None,
+            max_depth: None,
         }
     }
 }
@@ -84,6 +89,7 @@ pub fn visible_points(
                 })
         }
     };
+    let max_depth = view.max_depth.unwrap_or(f64::INFINITY);
     // Facing test in the camera frame: the normal points toward the camera origin.
     let cam: Vec<Option<Vector3<f64>>> = points
         .par_iter()
@@ -91,7 +97,8 @@ pub fn visible_points(
         .map(|(p, n)| {
             let pc = t_camera_model * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64);
             let nc = t_camera_model.rotation * Vector3::new(n[0] as f64, n[1] as f64, n[2] as f64);
-            (pc.z > 1e-6 && nc.dot(&pc.coords) < 0.0 && in_image(&pc)).then_some(pc.coords)
+            (pc.z > 1e-6 && pc.z <= max_depth && nc.dot(&pc.coords) < 0.0 && in_image(&pc))
+                .then_some(pc.coords)
         })
         .collect();
     let facing: Vec<usize> = (0..points.len()).filter(|&i| cam[i].is_some()).collect();
@@ -149,5 +156,28 @@ mod tests {
         let vis = visible_points(&pts, &nrm, 0.001, &Isometry3::identity(), &View::default());
         assert_eq!(vis.len(), 400);
         assert!(vis.iter().all(|&i| i % 3 == 0));
+    }
+
+    #[test]
+    fn points_past_the_range_are_hidden() {
+        // A strip of the plane y = 0.1 running away from the camera (origin, looking along +z),
+        // normals toward it (-y), from z = 0.005 to 0.5.
+        let pts: Vec<[f32; 3]> = (1..=100).map(|i| [0.0, 0.1, i as f32 * 0.005]).collect();
+        let nrm = vec![[0.0, -1.0, 0.0]; pts.len()];
+        let at = |view: &View| -> Vec<usize> {
+            visible_points(&pts, &nrm, 0.005, &Isometry3::identity(), view)
+        };
+        // Bins fine enough that no point of the strip hides another.
+        let all = View {
+            bin: Some(1e-4),
+            ..View::default()
+        };
+        assert_eq!(at(&all).len(), 100);
+        let near = View {
+            max_depth: Some(0.2025),
+            ..all.clone()
+        };
+        // z = 0.005 i ≤ 0.2025: the first 40.
+        assert_eq!(at(&near), (0..40).collect::<Vec<_>>());
     }
 }
