@@ -86,7 +86,32 @@ def open3d_refine():
     print(f"open3d_p2plane_refine: source {len(model.points)} pts, target {len(scene.points)} pts: "
           f"median {np.median(times) * 1e3:.2f} ms per registration; max error "
           f"{max(e[0] for e in errs) * 1e3:.4f} mm {max(e[1] for e in errs):.4f} deg")
-    return float(np.median(times) * 1e3)
+    # Each start's error (the calls are deterministic: the first round's are every round's).
+    per_start = [(e[0] * 1e3, e[1]) for e in errs[:len(cases["inits"])]]
+    return float(np.median(times) * 1e3), per_start
+
+
+def time_to_open3d_error(o3d_ms, o3d_errors):
+    """The smallest iteration budget at which cell's registration from scratch is no further
+    from the truth than Open3D's on every start (translation and rotation), and the ratio of the
+    two times there. The budgets and their times are the Rust bench's (scratch_budgets.json)."""
+    path = f"{DATA}/scratch_budgets.json"
+    if not os.path.exists(path):
+        return
+    for b in json.load(open(path)):
+        cell_errors = b["errors_mm_deg"]
+        if len(cell_errors) != len(o3d_errors):
+            print("scratch_budgets.json and cases.json disagree on the starts")
+            return
+        if all(c[0] <= o[0] and c[1] <= o[1] for c, o in zip(cell_errors, o3d_errors)):
+            worse = max(o[0] - c[0] for c, o in zip(cell_errors, o3d_errors))
+            print(f"time to Open3D's error (each of {len(o3d_errors)} starts no further from the "
+                  f"truth than Open3D's, by {min(o[0] - c[0] for c, o in zip(cell_errors, o3d_errors)):.3f}"
+                  f"-{worse:.3f} mm): cell {b['iterations']} iterations from scratch, median "
+                  f"{b['median_ms']:.2f} ms; Open3D {o3d_ms:.2f} ms; ratio Open3D / cell = "
+                  f"{o3d_ms / b['median_ms']:.2f}x (bar: >= 2x)")
+            return
+    print("cell did not reach Open3D's error on every start within its budgets")
 
 
 def open3d_pipeline():
@@ -140,7 +165,8 @@ def main():
     o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     rust = {} if a.skip_rust else run_rust(a.cargo_args.split())
     print(f"open3d {o3d.__version__}, cpu count {os.cpu_count()}")
-    o_ref = open3d_refine()
+    o_ref, o_errors = open3d_refine()
+    time_to_open3d_error(o_ref, o_errors)
     o_pipe = open3d_pipeline()
     if "refine_ms" in rust:
         print(f"ratio p2plane refine: Open3D / cell = {o_ref / rust['refine_ms']:.2f}x "

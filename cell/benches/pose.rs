@@ -228,6 +228,49 @@ fn main() {
     }
     let scratch_ms = median(scratch) * 1e3;
     let split = [split_tree, split_graph, split_reg].map(|v| median(v) * 1e3);
+    // Time to an error: a registration from scratch (a fresh target each time, as above) with
+    // each iteration budget, every start. `bench/pose_vs_open3d.py` compares each start's
+    // error with Open3D's on the same start and reports the time of the smallest budget at
+    // which cell's error is no larger on every start: the bar's "equal or better error" read
+    // as the time each side needs to get there.
+    let budgets = [3usize, 5, 8, 10, 12, 15, 20, 30];
+    let budget_reps = if quick { 1 } else { 3 };
+    let mut by_budget = Vec::new();
+    for &n in &budgets {
+        let layers = [Layer::new(0.01, n, Method::PointToPlane)];
+        let mut times = Vec::new();
+        let mut errors = Vec::new();
+        for rep in 0..budget_reps {
+            for init in &inits {
+                let t0 = Instant::now();
+                let fresh = scene.target.rebuilt();
+                let r = register(&vis_model, &fresh, init, &layers, &conv, None).unwrap();
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+                if rep == 0 {
+                    let (t, r) = pose_error(&r.t_scene_model, &t_camera_part);
+                    errors.push([t * 1e3, r.to_degrees()]);
+                }
+            }
+        }
+        let max = |k: usize| errors.iter().map(|e| e[k]).fold(0.0, f64::max);
+        println!(
+            "p2plane_scratch_budget {n}: median {:.2} ms from scratch; max error {:.4} mm {:.4} deg",
+            median(times.clone()),
+            max(0),
+            max(1)
+        );
+        by_budget.push(serde_json::json!({
+            "iterations": n,
+            "median_ms": median(times.clone()),
+            "times_ms": times,
+            "errors_mm_deg": errors,
+        }));
+    }
+    std::fs::write(
+        data.join("scratch_budgets.json"),
+        serde_json::to_string_pretty(&by_budget).unwrap(),
+    )
+    .unwrap();
     // Below, the graph is built once for the scene (as in the pipeline: every layer and start
     // shares it) and timed apart; the per-registration figure then leaves the target's setup
     // out, and Open3D's (its KD-tree, about 2.5 ms) in.
