@@ -33,7 +33,7 @@ use cell::pose::estimator::Estimator;
 use cell::pose::metrics::{add_s, pose_error};
 use cell_types::cell::CellDescription;
 use nalgebra::Isometry3;
-use sim::dataset::{placement_spread, DatasetConfig, Generator};
+use sim::dataset::{work_volume, DatasetConfig, Generator};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -171,24 +171,11 @@ fn main() {
         .iter()
         .map(|n| build_part(&cell, n).unwrap())
         .collect();
-    // Work volumes: the dataset's placement region of each part, grown by its radius and a
-    // margin, from 5 cm under its placement height to a diameter above.
+    // Work volumes: the dataset's placement region of each part ([`work_volume`]).
     let crops: Vec<([f64; 3], [f64; 3])> = parts
         .iter()
         .map(|p| {
-            let pl = cell
-                .sim
-                .as_ref()
-                .and_then(|s| s.part_placement.iter().find(|q| q.part == p.name))
-                .expect("every part has a [sim] placement");
-            let c = pl.around.iso().translation.vector;
-            let grow = 0.5 * p.diameter() + 0.05;
-            let sx = placement_spread(pl.spread.translation[0]) + grow;
-            let sy = placement_spread(pl.spread.translation[1]) + grow;
-            (
-                [c.x - sx, c.y - sy, c.z - 0.05],
-                [c.x + sx, c.y + sy, c.z + p.diameter()],
-            )
+            work_volume(&cell, &p.name, p.diameter()).expect("every part has a [sim] placement")
         })
         .collect();
     // ADD-S on a fixed subsample of each model (every k-th point, about 2000).

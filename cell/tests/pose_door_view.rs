@@ -167,7 +167,7 @@ fn a_pose_turned_along_the_skin_comes_back_to_the_truth() {
 /// capture's (`prepare_scene`), that end says nothing and the door ends within the bar.
 #[test]
 fn a_far_door_past_the_sensor_range_is_not_set_by_where_the_capture_stops() {
-    use sim::dataset::{placement_spread, DatasetConfig, Generator};
+    use sim::dataset::{work_volume, DatasetConfig, Generator};
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets/cell/cell.toml");
     let cell = CellDescription::load(&path).unwrap();
     let gen = Generator::new(
@@ -182,24 +182,7 @@ fn a_far_door_past_the_sensor_range_is_not_set_by_where_the_capture_stops() {
     .unwrap();
     let part = build_part(&cell, "door").unwrap();
     // The estimator benchmark's work volume: the door's placement region grown by its radius.
-    let pl = cell
-        .sim
-        .as_ref()
-        .unwrap()
-        .part_placement
-        .iter()
-        .find(|q| q.part == "door")
-        .unwrap();
-    let c = pl.around.iso().translation.vector;
-    let grow = 0.5 * part.diameter() + 0.05;
-    let (sx, sy) = (
-        placement_spread(pl.spread.translation[0]) + grow,
-        placement_spread(pl.spread.translation[1]) + grow,
-    );
-    let crop = (
-        [c.x - sx, c.y - sy, c.z - 0.05],
-        [c.x + sx, c.y + sy, c.z + part.diameter()],
-    );
+    let crop = work_volume(&cell, "door", part.diameter()).unwrap();
     let im = gen.image(4);
     let door = im
         .placed

@@ -141,6 +141,32 @@ pub fn placement_spread(sim_spread: f64) -> f64 {
     (2.5 * sim_spread).max(0.05)
 }
 
+/// The work volume (`base_link` min and max corners) a localizer of `part`, whose diameter
+/// is `diameter`, should crop a dataset capture to: the region the dataset places it in
+/// ([`placement_spread`] about its `[sim]` placement), grown by its radius and 5 cm, from 5 cm
+/// below its placement height to a diameter above. `None` when the cell has no `[sim]`
+/// placement of `part`.
+pub fn work_volume(
+    desc: &CellDescription,
+    part: &str,
+    diameter: f64,
+) -> Option<([f64; 3], [f64; 3])> {
+    let pl = desc
+        .sim
+        .as_ref()?
+        .part_placement
+        .iter()
+        .find(|q| q.part == part)?;
+    let c = pl.around.iso().translation.vector;
+    let grow = 0.5 * diameter + 0.05;
+    let sx = placement_spread(pl.spread.translation[0]) + grow;
+    let sy = placement_spread(pl.spread.translation[1]) + grow;
+    Some((
+        [c.x - sx, c.y - sy, c.z - 0.05],
+        [c.x + sx, c.y + sy, c.z + diameter],
+    ))
+}
+
 fn load_mesh(path: &Path) -> Result<TriMesh, DatasetError> {
     programs::mesh::load_mesh(path, [1.0; 3]).map_err(|e| DatasetError::Cell(e.to_string()))
 }
