@@ -158,38 +158,92 @@ impl VoxelIndex {
         }
     }
 
-    /// The `N` nearest points within `radius` (not squared) of `q`, nearest first, written to
-    /// the front of `out`; returns how many were found (at most `N`). Among equally distant
-    /// points the choice is arbitrary.
+    /// The `N` nearest points within `radius` (not squared) of `q`, written to the front of
+    /// `out`: the nearest first, the farthest of them last, the others in no order (what the
+    /// neighbour graph needs: a row's members and its reach; a search's nearest, the points
+    /// kept with it and the bound past them). Returns how many were found (at most `N`).
+    /// Among equally distant points the choice is arbitrary.
+    ///
+    /// The scan visits the cells in grid order, not by distance, so about a third of what it
+    /// sees lies within the radius, in no order. Kept in sorted order as they came (an
+    /// insertion per point), those points cost a mispredicted branch and a shift each: that
+    /// was most of the neighbour graph's row searches. Here every point seen is written to a
+    /// buffer and kept (the count advances) only when within the bound, with no branch; when
+    /// the buffer fills, its `N` nearest are selected and the bound tightens to the farthest
+    /// of them; at the end the `N` nearest are selected and the two ends placed, with no sort
+    /// (sorting them took about a third of the selection's time again).
     pub fn nearest_n_within<const N: usize>(
         &self,
         q: &[f32; 3],
         radius: f32,
         out: &mut [Found; N],
     ) -> usize {
-        let r2 = radius * radius;
-        let mut n = 0;
+        const {
+            assert!(
+                N < SELECT_BUFFER,
+                "more nearest asked than the buffer holds"
+            )
+        };
+        if N == 0 {
+            return 0;
+        }
+        let by_distance = |a: &Found, b: &Found| a.1.total_cmp(&b.1);
+        let mut buf = [(0u32, 0.0f32); SELECT_BUFFER];
+        let mut len = 0;
+        let mut bound2 = radius * radius;
         self.scan(q, radius, |i, d2| {
-            if d2 > r2 || (n == N && d2 >= out[N - 1].1) {
-                return;
+            buf[len] = (i, d2);
+            len += usize::from(d2 <= bound2);
+            if len == SELECT_BUFFER {
+                buf.select_nth_unstable_by(N - 1, by_distance);
+                len = N;
+                bound2 = buf[N - 1].1;
             }
-            // Insertion into the sorted front of `out`.
-            let mut k = if n < N { n } else { N - 1 };
-            while k > 0 && out[k - 1].1 > d2 {
-                out[k] = out[k - 1];
-                k -= 1;
-            }
-            out[k] = (i, d2);
-            n = (n + 1).min(N);
         });
+        let found = &mut buf[..len];
+        if len > N {
+            found.select_nth_unstable_by(N - 1, by_distance);
+        }
+        let n = len.min(N);
+        let found = &mut found[..n];
+        // After a selection the farthest is already last; the nearest comes to the front.
+        let mut swap_to = |k: usize, pick: fn(f32, f32) -> bool, range: std::ops::Range<usize>| {
+            let mut at = k;
+            for j in range {
+                if pick(found[j].1, found[at].1) {
+                    at = j;
+                }
+            }
+            found.swap(k, at);
+        };
+        if n > 1 {
+            swap_to(n - 1, |a, b| a > b, 0..n - 1);
+            swap_to(0, |a, b| a < b, 1..n - 1);
+        }
+        out[..n].copy_from_slice(found);
         n
     }
 }
+
+/// Points within the bound that [`VoxelIndex::nearest_n_within`] holds before it selects:
+/// more than a neighbour-graph row's scan usually finds (a few tens), so that it selects once.
+const SELECT_BUFFER: usize = 96;
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
+
+    /// The distances found, sorted, after checking that the nearest is first and the
+    /// farthest last.
+    fn sorted_ends(found: &[Found]) -> Vec<f32> {
+        let mut d2: Vec<f32> = found.iter().map(|r| r.1).collect();
+        if let (Some(&first), Some(&last)) = (d2.first(), d2.last()) {
+            assert!(d2.iter().all(|&d| first <= d && d <= last), "{d2:?}");
+        }
+        d2.sort_by(f32::total_cmp);
+        d2
+    }
 
     #[test]
     fn the_nearest_within_a_radius_match_brute_force() {
@@ -223,12 +277,12 @@ mod tests {
                 .filter(|r| r.1 <= radius * radius)
                 .collect();
             brute.sort_by(|a, b| a.1.total_cmp(&b.1));
-            // As the walks' fallback asks: the nearest and the five after it.
+            // As the walks' fallback asks: the nearest and the five after it. A 4 cm ball on
+            // the surface holds ~2000 points, so the selection buffer fills many times.
             let mut out = [(u32::MAX, 0.0f32); 6];
             let found = grid.nearest_n_within(&q, radius, &mut out);
-            let got: Vec<f32> = out[..found].iter().map(|r| r.1).collect();
             let want: Vec<f32> = brute.iter().take(6).map(|r| r.1).collect();
-            assert_eq!(got, want, "query {n}");
+            assert_eq!(sorted_ends(&out[..found]), want, "query {n}");
         }
         // The 13 nearest within a radius, against the same brute force.
         for n in 0..1000 {
@@ -243,8 +297,7 @@ mod tests {
             brute.truncate(13);
             let mut out = [(u32::MAX, 0.0f32); 13];
             let found = grid.nearest_n_within(&q, radius, &mut out);
-            let got: Vec<f32> = out[..found].iter().map(|r| r.1).collect();
-            assert_eq!(got, brute, "query {n}");
+            assert_eq!(sorted_ends(&out[..found]), brute, "query {n}");
             for r in &out[..found] {
                 let p = points[r.0 as usize];
                 let d2 = (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f32>();

@@ -220,12 +220,14 @@ impl NeighbourGraph {
             if count < K + 1 {
                 return (row, 0.0);
             }
-            let (mut n, mut reach2) = (0, 0.0);
+            // The nearest come in no order but for the first and the last; the reach is the
+            // farthest of those taken.
+            let (mut n, mut reach2) = (0, 0.0f32);
             for &(j, d2) in &near {
                 if j != i && n < K {
                     row[n] = j;
                     n += 1;
-                    reach2 = d2;
+                    reach2 = reach2.max(d2);
                 }
             }
             (row, if n < K { 0.0 } else { reach2 })
