@@ -9,7 +9,8 @@
 //! distance (the plate's 8 mm step down to the cart breaks a patch). Each patch about the size of
 //! one of the part's two large faces is fitted with a plane and matched against that face's 2-D
 //! silhouette. The match is the overlap (intersection over union) of their occupancy grids, over
-//! in-plane rotations in 2° steps, then climbed in rotation and offset around the two best. The
+//! in-plane rotations in 2° steps, then climbed in rotation and offset around the two best (from
+//! the centroids put together and from four starts off them, for a face partly hidden). The
 //! face's plane is put on the patch's plane. A match is a pose whose plane is as good as the fit
 //! and whose in-plane error is about a grid cell and a degree, well inside the first ICP layer.
 
@@ -207,33 +208,53 @@ impl PlanarPart {
                 break;
             }
         }
+        // A patch partly hidden (by a neighbour or a fixture above the part) has its centroid
+        // off the face's, and a climb from the two centroids put together can end in a wrong
+        // turn (the demo plate a fifth hidden: a half turn, or 6° / 7 mm off): each peak is
+        // also climbed from starts moved along the patch's axes, and the best of its climbs
+        // kept, one match per peak as before.
+        let shift = 0.35 * face.gyration;
+        let offsets = [
+            [0.0, 0.0],
+            [shift, 0.0],
+            [-shift, 0.0],
+            [0.0, shift],
+            [0.0, -shift],
+        ];
+        let mut climb = |start: [f64; 3]| {
+            // Hill-climb rotation and offset, halving the steps when no neighbour is better.
+            let mut x = start;
+            let mut best = iou(x[0], x[1], x[2]);
+            let mut step = [1f64.to_radians(), 0.5 * self.cell, 0.5 * self.cell];
+            for _ in 0..3 {
+                for _ in 0..15 {
+                    let mut moved = false;
+                    for d in 0..3 {
+                        for sign in [-1.0, 1.0] {
+                            let mut y = x;
+                            y[d] += sign * step[d];
+                            let s = iou(y[0], y[1], y[2]);
+                            if s > best {
+                                (best, x, moved) = (s, y, true);
+                            }
+                        }
+                    }
+                    if !moved {
+                        break;
+                    }
+                }
+                step = step.map(|s| 0.5 * s);
+            }
+            (x, best)
+        };
         chosen
             .into_iter()
             .filter_map(|k| {
-                // Hill-climb rotation and offset from the sweep's peak, halving the steps when
-                // no neighbour is better.
-                let mut x = [std::f64::consts::TAU * k as f64 / steps as f64, 0.0, 0.0];
-                let mut best = coarse[k];
-                let mut step = [1f64.to_radians(), 0.5 * self.cell, 0.5 * self.cell];
-                for _ in 0..3 {
-                    for _ in 0..15 {
-                        let mut moved = false;
-                        for d in 0..3 {
-                            for sign in [-1.0, 1.0] {
-                                let mut y = x;
-                                y[d] += sign * step[d];
-                                let s = iou(y[0], y[1], y[2]);
-                                if s > best {
-                                    (best, x, moved) = (s, y, true);
-                                }
-                            }
-                        }
-                        if !moved {
-                            break;
-                        }
-                    }
-                    step = step.map(|s| 0.5 * s);
-                }
+                let theta = std::f64::consts::TAU * k as f64 / steps as f64;
+                let (x, best) = offsets
+                    .iter()
+                    .map(|&[du, dv]| climb([theta, du, dv]))
+                    .max_by(|a, b| a.1.total_cmp(&b.1))?;
                 (best >= MIN_OVERLAP).then(|| PlanarMatch {
                     t_scene_model: pose(face, patch, x),
                     overlap: best,
@@ -450,6 +471,49 @@ mod tests {
                 found[0].overlap
             );
             assert!(found[0].overlap > 0.8, "{}", found[0].overlap);
+        }
+    }
+
+    /// The plate with about a fifth of its face hidden under a block held above it (as
+    /// a part on a cart is by its neighbour or a fixture): the patch the sensor sees is off
+    /// the face's centroid, and a match climbed from the two centroids put together ended a
+    /// half turn or 6° / 7 mm off in two of these three (a corner hidden the other way still
+    /// ends turned a half turn, for ICP and verification to settle). Climbed from offsets too,
+    /// the best match is the pose.
+    #[test]
+    fn a_plate_partly_hidden_is_matched_off_the_patch_centroid() {
+        let plate = synth::plate_with_holes();
+        let part = PlanarPart::from_model(&model(&plate)).unwrap();
+        let t_camera_table = synth::camera_above_table(0.6);
+        let t_table_part = Isometry3::new(V::new(0.03, -0.02, 0.0), V::z() * 0.7);
+        let t_camera_part = t_camera_table * t_table_part;
+        let t_table_camera = t_camera_table.inverse();
+        // The block's footprint in the plate's frame (the plate spans ±80 × ±60 mm); its top
+        // is too small to be taken for the plate's face.
+        for (lo, hi) in [
+            ([0.03, -0.04], [0.11, 0.04]),
+            ([0.02, -0.07], [0.10, 0.01]),
+            ([-0.11, -0.07], [-0.03, 0.01]),
+        ] {
+            let cover = synth::box_mesh([lo[0], lo[1], 0.06], [hi[0], hi[1], 0.14]);
+            let cloud = synth::scene(
+                &[(&plate, t_camera_part), (&cover, t_camera_part)],
+                &t_camera_table,
+                &synth::SceneOptions::default(),
+            );
+            let mut base = crate::jobs::localize::cloud_in_base(&cloud, &t_table_camera);
+            base.normals = None;
+            let mut cfg = SceneConfig::default();
+            cfg.view.t_scene_camera = t_table_camera;
+            let scene = prepare_scene(&base, &cfg).unwrap();
+            let found = part.hypotheses(&scene.target, &t_table_camera.translation.vector);
+            assert!(!found.is_empty(), "block at {lo:?}-{hi:?}: no match");
+            let (deg, mm) = error(&found[0].t_scene_model, &t_table_part);
+            assert!(
+                deg < 2.0 && mm < part.cell * 1e3,
+                "block at {lo:?}-{hi:?}: {deg:.2}° {mm:.2} mm, overlap {:.3}",
+                found[0].overlap
+            );
         }
     }
 }
