@@ -424,6 +424,25 @@ mod tests {
         )
     }
 
+    /// `part`'s face matches in the capture of `meshes` (each with its `T_camera_mesh`) by a
+    /// camera at `t_camera_table`, taken in the table's frame with normals estimated there, as
+    /// the pipeline prepares a capture.
+    fn matches_on_table(
+        part: &PlanarPart,
+        meshes: &[(&crate::pose::mesh::Mesh, Isometry3<f64>)],
+        t_camera_table: &Isometry3<f64>,
+        opts: &synth::SceneOptions,
+    ) -> Vec<PlanarMatch> {
+        let cloud = synth::scene(meshes, t_camera_table, opts);
+        let t_table_camera = t_camera_table.inverse();
+        let mut base = crate::jobs::localize::cloud_in_base(&cloud, &t_table_camera);
+        base.normals = None;
+        let mut cfg = SceneConfig::default();
+        cfg.view.t_scene_camera = t_table_camera;
+        let scene = prepare_scene(&base, &cfg).unwrap();
+        part.hypotheses(&scene.target, &t_table_camera.translation.vector)
+    }
+
     #[test]
     fn only_near_planar_parts_have_faces() {
         assert!(PlanarPart::from_model(&model(&synth::plate_with_holes())).is_some());
@@ -451,18 +470,12 @@ mod tests {
                 noise,
                 ..Default::default()
             };
-            let cloud = synth::scene(
+            let found = matches_on_table(
+                &part,
                 &[(&plate, t_camera_table * t_table_part)],
                 &t_camera_table,
                 &opts,
             );
-            let t_table_camera = t_camera_table.inverse();
-            let mut base = crate::jobs::localize::cloud_in_base(&cloud, &t_table_camera);
-            base.normals = None;
-            let mut cfg = SceneConfig::default();
-            cfg.view.t_scene_camera = t_table_camera;
-            let scene = prepare_scene(&base, &cfg).unwrap();
-            let found = part.hypotheses(&scene.target, &t_table_camera.translation.vector);
             assert!(!found.is_empty(), "flip {flip} noise {noise}: no match");
             let (deg, mm) = error(&found[0].t_scene_model, &t_table_part);
             assert!(
@@ -487,7 +500,6 @@ mod tests {
         let t_camera_table = synth::camera_above_table(0.6);
         let t_table_part = Isometry3::new(V::new(0.03, -0.02, 0.0), V::z() * 0.7);
         let t_camera_part = t_camera_table * t_table_part;
-        let t_table_camera = t_camera_table.inverse();
         // The block's footprint in the plate's frame (the plate spans ±80 × ±60 mm); its top
         // is too small to be taken for the plate's face.
         for (lo, hi) in [
@@ -496,17 +508,12 @@ mod tests {
             ([-0.11, -0.07], [-0.03, 0.01]),
         ] {
             let cover = synth::box_mesh([lo[0], lo[1], 0.06], [hi[0], hi[1], 0.14]);
-            let cloud = synth::scene(
+            let found = matches_on_table(
+                &part,
                 &[(&plate, t_camera_part), (&cover, t_camera_part)],
                 &t_camera_table,
                 &synth::SceneOptions::default(),
             );
-            let mut base = crate::jobs::localize::cloud_in_base(&cloud, &t_table_camera);
-            base.normals = None;
-            let mut cfg = SceneConfig::default();
-            cfg.view.t_scene_camera = t_table_camera;
-            let scene = prepare_scene(&base, &cfg).unwrap();
-            let found = part.hypotheses(&scene.target, &t_table_camera.translation.vector);
             assert!(!found.is_empty(), "block at {lo:?}-{hi:?}: no match");
             let (deg, mm) = error(&found[0].t_scene_model, &t_table_part);
             assert!(
