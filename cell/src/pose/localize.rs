@@ -12,6 +12,7 @@ use super::icp::{
 };
 use super::mesh::Mesh;
 use super::normals::estimate_normals;
+use super::outline::{OrderedWindow, Outline};
 use super::planar::PlanarPart;
 use super::ppf::{self, PpfModel};
 use super::sample::{sample_surface_spacing, SampleError};
@@ -86,6 +87,9 @@ pub struct PreparedScene {
     /// the end of a surface along a motion ICP cannot see is measured on them
     /// ([`super::surface_end`]), which needs every pixel along the end.
     pub measured: Vec<[f32; 3]>,
+    /// The cropped capture in its image order, when it is an ordered cloud: a near-planar
+    /// part's in-plane pose is set by where its face ends in the image ([`super::outline`]).
+    pub window: Option<std::sync::Arc<OrderedWindow>>,
 }
 
 /// Most points in [`PreparedScene::surface`].
@@ -206,6 +210,10 @@ pub fn prepare_scene(
     if c.is_empty() {
         return Err(LocalizeError::EmptyScene);
     }
+    let window = OrderedWindow::new(&cloud.points, cloud.width, cloud.height, |p| {
+        cfg.crop.as_ref().is_none_or(|b| b.contains(p))
+    })
+    .map(std::sync::Arc::new);
     let surface = surface_sample(&c)?;
     let measured = strided_valid(&c, MEASURED_POINTS);
     if cfg.voxel > 0.0 {
@@ -248,6 +256,7 @@ pub fn prepare_scene(
         view,
         surface,
         measured,
+        window,
     })
 }
 
@@ -323,6 +332,9 @@ pub struct Part {
     /// For a near-planar part, its two large faces: global registration matches their
     /// silhouettes with the scene's planar patches instead of voting with point pairs.
     planar: Option<PlanarPart>,
+    /// For a near-planar part with side walls, its faces' outlines: they set its in-plane
+    /// pose, which point-to-plane ICP leaves all but unobserved.
+    outline: Option<Outline>,
     /// The part's states, when it has several: the model above is its base (in every state),
     /// and the state is judged at the pose found on it.
     pub states: Option<super::state::StateModel>,
@@ -364,6 +376,7 @@ impl Part {
         Ok(Part {
             name: name.to_string(),
             planar: PlanarPart::from_model(&model),
+            outline: Outline::from_model(&model),
             model,
             feature_model,
             symmetries,
@@ -609,7 +622,56 @@ enum SurfaceEnd {
 /// holding the slide ([`super::icp::register_holding`]), so that the slide stays where the
 /// start put it for the search and the end to set; its result replaces the first when the
 /// end is measured there and it verifies no worse.
+///
+/// A near-planar part's in-plane pose is then set by its face's outline ([`set_by_outline`]).
 fn refine_one(
+    part: &Part,
+    scene: &PreparedScene,
+    start: &Isometry3<f64>,
+) -> Result<Option<Candidate>, LocalizeError> {
+    Ok(refine_one_by_surface(part, scene, start)?.map(|c| set_by_outline(part, scene, c)))
+}
+
+/// `c` with its in-plane pose set by the outline of the face it shows in the ordered capture
+/// ([`super::outline`]); `c` as it is for a part without an outline, a scene without an image
+/// order, too few edges in view, or a moved pose that verifies worse.
+fn set_by_outline(part: &Part, scene: &PreparedScene, c: Candidate) -> Candidate {
+    let (Some(outline), Some(window)) = (&part.outline, &scene.window) else {
+        return c;
+    };
+    let th = &part.config.thresholds;
+    if c.1.free_space > th.max_free_space {
+        return c;
+    }
+    let camera = scene.view.t_scene_camera.translation.vector;
+    let Some(found) = outline.refine(window, &camera, &c.0) else {
+        tracing::debug!(part = %part.name, "outline: too few edges");
+        return c;
+    };
+    let score = score_on(part, scene, &found.t_scene_model);
+    let kept = score.fitness >= c.1.fitness - 0.01 && score.free_space <= c.1.free_space + 0.005;
+    tracing::debug!(
+        part = %part.name,
+        edges = found.edges,
+        rms_mm = found.rms * 1e3,
+        moved_mm = found.moved * 1e3,
+        turned_deg = found.turned.to_degrees(),
+        fitness = score.fitness,
+        fitness_before = c.1.fitness,
+        free_space = score.free_space,
+        free_space_before = c.1.free_space,
+        kept,
+        "outline"
+    );
+    if kept {
+        (found.t_scene_model, score, c.2)
+    } else {
+        c
+    }
+}
+
+/// [`refine_one`] up to the outline.
+fn refine_one_by_surface(
     part: &Part,
     scene: &PreparedScene,
     start: &Isometry3<f64>,
@@ -989,6 +1051,7 @@ pub fn localize_all(
                 cloud.frame.clone(),
             ))?,
             measured: measured.clone(),
+            window: scene.window.clone(),
         };
         let mut best: Option<(usize, Localization)> = None;
         for (pi, part) in parts.iter().enumerate() {

@@ -21,6 +21,7 @@ pub mod localize;
 pub mod mesh;
 pub mod metrics;
 pub mod normals;
+pub mod outline;
 pub mod planar;
 pub mod ppf;
 pub mod sample;
