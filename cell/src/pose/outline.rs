@@ -653,9 +653,10 @@ mod tests {
         }
     }
 
-    /// A block held above the plate hides a third of it: the edges of the block's shadow on
-    /// the plate are the block's, and are not taken for the plate's (a pose pulled onto them
-    /// would be millimetres off).
+    /// A block held above the plate, seen at 29°, hides about a fifth of it: where the plate
+    /// disappears behind the block, the pixel beside the plate's is the block's, in front of
+    /// the face, and bounds no edge (an edge taken there would pull the pose millimetres off).
+    /// The pose is still set within 0.15 mm and 0.05°.
     #[test]
     fn an_occluders_edges_are_not_the_plates() {
         let plate = synth::plate_with_holes();
