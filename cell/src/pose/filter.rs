@@ -28,10 +28,14 @@ fn finite(p: &[f32; 3]) -> bool {
 
 /// Drop points with a non-finite coordinate (the holes of an ordered cloud).
 pub fn remove_invalid(cloud: &PointCloud) -> PointCloud {
-    let idx: Vec<usize> = (0..cloud.len())
+    select(cloud, &valid_indices(cloud))
+}
+
+/// The indices of `cloud`'s valid points, ascending.
+pub fn valid_indices(cloud: &PointCloud) -> Vec<usize> {
+    (0..cloud.len())
         .filter(|&i| finite(&cloud.points[i]))
-        .collect();
-    select(cloud, &idx)
+        .collect()
 }
 
 /// An oriented box: `t_cloud_box` places the box frame in the cloud's frame; the box spans
@@ -65,11 +69,15 @@ impl CropBox {
 
 /// Points inside `bx` (invalid points are dropped), in their original order.
 pub fn crop(cloud: &PointCloud, bx: &CropBox) -> PointCloud {
-    let idx: Vec<usize> = (0..cloud.len())
+    select(cloud, &crop_indices(cloud, bx))
+}
+
+/// The indices of `cloud`'s valid points inside `bx`, ascending.
+pub fn crop_indices(cloud: &PointCloud, bx: &CropBox) -> Vec<usize> {
+    (0..cloud.len())
         .into_par_iter()
         .filter(|&i| finite(&cloud.points[i]) && bx.contains(&cloud.points[i]))
-        .collect();
-    select(cloud, &idx)
+        .collect()
 }
 
 /// One point per occupied voxel of edge `voxel` (m): the centroid of the voxel's points, their

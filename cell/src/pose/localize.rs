@@ -203,17 +203,16 @@ pub fn prepare_scene(
     cloud: &PointCloud,
     cfg: &SceneConfig,
 ) -> Result<PreparedScene, LocalizeError> {
-    let mut c = match &cfg.crop {
-        Some(b) => filter::crop(cloud, b),
-        None => filter::remove_invalid(cloud),
+    let kept = match &cfg.crop {
+        Some(b) => filter::crop_indices(cloud, b),
+        None => filter::valid_indices(cloud),
     };
+    let mut c = filter::select(cloud, &kept);
     if c.is_empty() {
         return Err(LocalizeError::EmptyScene);
     }
-    let window = OrderedWindow::new(&cloud.points, cloud.width, cloud.height, |p| {
-        cfg.crop.as_ref().is_none_or(|b| b.contains(p))
-    })
-    .map(std::sync::Arc::new);
+    let window = OrderedWindow::new(&cloud.points, cloud.width, cloud.height, &kept)
+        .map(std::sync::Arc::new);
     let surface = surface_sample(&c)?;
     let measured = strided_valid(&c, MEASURED_POINTS);
     if cfg.voxel > 0.0 {
@@ -649,7 +648,7 @@ fn set_by_outline(part: &Part, scene: &PreparedScene, c: Candidate) -> Candidate
         return c;
     };
     let score = score_on(part, scene, &found.t_scene_model);
-    let kept = score.fitness >= c.1.fitness - 0.01 && score.free_space <= c.1.free_space + 0.005;
+    let kept = no_worse(&score, &c.1, FINE_MOVE_SLACK);
     tracing::debug!(
         part = %part.name,
         edges = found.edges,
@@ -686,8 +685,7 @@ fn refine_one_by_surface(
     let Some((again, SurfaceEnd::Measured)) = refine_from(part, scene, start, Some(&held))? else {
         return Ok(Some(first));
     };
-    let better = again.1.fitness >= first.1.fitness - 0.02
-        && again.1.free_space <= first.1.free_space + 0.01;
+    let better = no_worse(&again.1, &first.1, REFINED_AGAIN_SLACK);
     tracing::debug!(
         part = %part.name,
         fitness = again.1.fitness,
@@ -786,9 +784,7 @@ fn refine_from(
             slid.1 = score_on(part, scene, &slid.0);
         }
     }
-    let chosen = if slid.1.fitness >= first.1.fitness - 0.02
-        && slid.1.free_space <= first.1.free_space + 0.01
-    {
+    let chosen = if no_worse(&slid.1, &first.1, REFINED_AGAIN_SLACK) {
         slid
     } else {
         first
@@ -837,7 +833,7 @@ fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> (Cand
         return (c, SurfaceEnd::NotMeasured(slide));
     };
     let score = score_on(part, scene, &aligned.t_scene_model);
-    let kept = score.fitness >= c.1.fitness - 0.01 && score.free_space <= c.1.free_space + 0.005;
+    let kept = no_worse(&score, &c.1, FINE_MOVE_SLACK);
     tracing::debug!(
         part = %part.name,
         shift_mm = aligned.shift * 1e3,
@@ -855,6 +851,19 @@ fn set_by_surface_end(part: &Part, scene: &PreparedScene, c: Candidate) -> (Cand
         (c, SurfaceEnd::Measured)
     }
 }
+
+/// Whether a moved pose's score `after` verifies no worse than `before`'s: its fitness lower
+/// by at most `slack.0`, its free space higher by at most `slack.1`.
+fn no_worse(after: &Score, before: &Score, slack: (f64, f64)) -> bool {
+    after.fitness >= before.fitness - slack.0 && after.free_space <= before.free_space + slack.1
+}
+
+/// [`no_worse`]'s slack for a pose the layers ran again on (after a slide, or holding one).
+const REFINED_AGAIN_SLACK: (f64, f64) = (0.02, 0.01);
+
+/// [`no_worse`]'s slack for a pose moved by a measurement and not refined again (the surface's
+/// end, the face's outline).
+const FINE_MOVE_SLACK: (f64, f64) = (0.01, 0.005);
 
 /// The least gain in agreement ([`slide::SlideSearch`], at most 2) for which a searched pose
 /// goes through the layers again.

@@ -26,14 +26,12 @@
 
 use super::icp::Model;
 use super::kdtree::KdTree3;
+use super::planar::NearPlanar;
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 use rayon::prelude::*;
 
 type V = Vector3<f64>;
 
-/// A part is near-planar when its extent along its least principal axis is at most this share
-/// of its extent along the middle one (as [`super::planar`] has it).
-const MAX_THICKNESS_RATIO: f64 = 0.1;
 /// A model sample is on a side wall when its normal is within this angle of the face's plane.
 const WALL_ANGLE_DEG: f64 = 20.0;
 /// How far outside the face's silhouette (at the pose given) a face pixel may lie and still
@@ -119,39 +117,30 @@ pub struct OrderedWindow {
 
 impl OrderedWindow {
     /// The window of an ordered `width` × `height` capture (`points` in image order) around
-    /// its points that `keep` accepts; `None` for an unordered cloud or when none is kept.
+    /// its points at `kept` (ascending indices: the crop's); `None` for an unordered cloud or
+    /// when none is kept.
     pub fn new(
         points: &[[f32; 3]],
         width: usize,
         height: usize,
-        keep: impl Fn(&[f32; 3]) -> bool + Sync,
+        kept: &[usize],
     ) -> Option<OrderedWindow> {
         if height < 2 || width < 2 || points.len() != width * height {
             return None;
         }
-        let valid = |p: &[f32; 3]| p.iter().all(|v| v.is_finite()) && keep(p);
-        let rows: Vec<Option<(usize, usize)>> = points
-            .par_chunks(width)
-            .map(|row| {
-                let first = row.iter().position(valid)?;
-                let last = row.iter().rposition(valid)?;
-                Some((first, last))
-            })
-            .collect();
-        let v0 = rows.iter().position(Option::is_some)?;
-        let v1 = rows.iter().rposition(Option::is_some)?;
-        let u0 = rows.iter().flatten().map(|r| r.0).min()?;
-        let u1 = rows.iter().flatten().map(|r| r.1).max()?;
+        let (v0, v1) = (kept.first()? / width, kept.last()? / width);
+        let (u0, u1) = kept
+            .par_iter()
+            .fold(
+                || (usize::MAX, 0),
+                |(lo, hi), &i| (lo.min(i % width), hi.max(i % width)),
+            )
+            .reduce(|| (usize::MAX, 0), |a, b| (a.0.min(b.0), a.1.max(b.1)));
         let (w, h) = (u1 - u0 + 1, v1 - v0 + 1);
         let mut out = vec![[f32::NAN; 3]; w * h];
-        out.par_chunks_mut(w).enumerate().for_each(|(j, row)| {
-            let src = &points[(v0 + j) * width + u0..(v0 + j) * width + u0 + w];
-            for (d, s) in row.iter_mut().zip(src) {
-                if valid(s) {
-                    *d = *s;
-                }
-            }
-        });
+        for &i in kept {
+            out[(i / width - v0) * w + i % width - u0] = points[i];
+        }
         Some(OrderedWindow {
             u0,
             v0,
@@ -179,55 +168,22 @@ impl Outline {
     /// The outline of `model`'s two large faces when the part is near-planar and has side
     /// walls; `None` otherwise.
     pub fn from_model(model: &Model) -> Option<Outline> {
-        if model.points.len() < 100 || model.normals.len() != model.points.len() {
-            return None;
-        }
-        let (cov, c0, _) = super::normals::covariance(&model.points, 0..model.points.len());
-        let e = nalgebra::SymmetricEigen::new(cov);
-        let mut order = [0usize, 1, 2];
-        order.sort_by(|&i, &j| e.eigenvalues[i].total_cmp(&e.eigenvalues[j]));
-        let axis = |k: usize| -> V { e.eigenvectors.column(order[k]).into_owned() };
-        let (n, mid, a) = (axis(0), axis(1), axis(2));
-        let extent = |d: &V| {
-            model
-                .points
-                .iter()
-                .fold((f64::MAX, f64::MIN), |(lo, hi), p| {
-                    let s = (v3(p) - c0).dot(d);
-                    (lo.min(s), hi.max(s))
-                })
-        };
-        let (lo, hi) = extent(&n);
-        let (mlo, mhi) = extent(&mid);
-        if hi - lo > MAX_THICKNESS_RATIO * (mhi - mlo) {
-            return None;
-        }
+        let near = NearPlanar::of(model)?;
         let sin_wall = WALL_ANGLE_DEG.to_radians().sin();
-        let cos_face = 15f64.to_radians().cos();
         let faces: Vec<Face> = [1.0f64, -1.0]
             .into_iter()
             .filter_map(|s| {
                 // The face's own normal and plane: its samples' mean normal (the principal
                 // axis of a sampled model tilts by the sampling's imbalance, 10⁻³ rad, which
                 // over a 0.4 m plate puts its plane 0.2 mm off) and their mean height.
-                let n0 = n * s;
-                let outer = c0.dot(&n0) + if s > 0.0 { hi } else { -lo };
-                let on_face: Vec<(V, V)> = model
-                    .points
-                    .iter()
-                    .zip(&model.normals)
-                    .map(|(p, q)| (v3(p), v3(q)))
-                    .filter(|(p, q)| {
-                        q.dot(&n0) >= cos_face && p.dot(&n0) >= outer - 0.5 * (hi - lo)
-                    })
-                    .collect();
+                let on_face = near.face_samples(model, s);
                 if on_face.len() < 50 {
                     return None;
                 }
                 let nf = on_face.iter().map(|(_, q)| q).sum::<V>().normalize();
                 let offset =
                     on_face.iter().map(|(p, _)| p.dot(&nf)).sum::<f64>() / on_face.len() as f64;
-                let a = (a - nf * a.dot(&nf)).normalize();
+                let a = (near.a - nf * near.a.dot(&nf)).normalize();
                 let bf = nf.cross(&a);
                 let uv = |p: &V| [p.dot(&a), p.dot(&bf)];
                 let mut walls = Vec::new();
@@ -256,7 +212,7 @@ impl Outline {
                 Some(Face {
                     n: nf,
                     offset,
-                    thickness: hi - lo,
+                    thickness: near.thickness(),
                     a,
                     b: bf,
                     walls,
@@ -403,27 +359,9 @@ fn grown_mask(face: &[[f64; 2]], spacing: f64) -> Mask {
         let j = ((p[1] - lo[1]) / cell) as usize;
         seed[j * nx + i] = true;
     }
-    // Grown by a square of `grow` cells each way (two passes of a 1-D maximum).
-    let mut rows = vec![false; nx * ny];
-    for j in 0..ny {
-        for i in 0..nx {
-            if seed[j * nx + i] {
-                for ii in i.saturating_sub(grow)..(i + grow + 1).min(nx) {
-                    rows[j * nx + ii] = true;
-                }
-            }
-        }
-    }
-    let mut on = vec![false; nx * ny];
-    for j in 0..ny {
-        for i in 0..nx {
-            if rows[j * nx + i] {
-                for jj in j.saturating_sub(grow)..(j + grow + 1).min(ny) {
-                    on[jj * nx + i] = true;
-                }
-            }
-        }
-    }
+    // Grown by a square of `grow` cells each way: a 1-D maximum along the rows, then along the
+    // columns.
+    let on = grown_along(&grown_along(&seed, nx, ny, grow, true), nx, ny, grow, false);
     Mask {
         lo,
         cell,
@@ -431,6 +369,25 @@ fn grown_mask(face: &[[f64; 2]], spacing: f64) -> Mask {
         ny,
         on,
     }
+}
+
+/// `cells` (an `nx` × `ny` grid, row-major) with each set cell also setting the `grow` cells on
+/// either side of it along its row (`along_rows`) or its column.
+fn grown_along(cells: &[bool], nx: usize, ny: usize, grow: usize, along_rows: bool) -> Vec<bool> {
+    let mut out = vec![false; nx * ny];
+    for j in 0..ny {
+        for i in 0..nx {
+            if !cells[j * nx + i] {
+                continue;
+            }
+            let (at, len) = if along_rows { (i, nx) } else { (j, ny) };
+            for k in at.saturating_sub(grow)..(at + grow + 1).min(len) {
+                let (ii, jj) = if along_rows { (k, j) } else { (i, k) };
+                out[jj * nx + ii] = true;
+            }
+        }
+    }
+    out
 }
 
 /// The face's edge samples in `window`: for each pair of neighbouring pixels (along a row or a
@@ -549,26 +506,19 @@ fn edge_samples(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::pose::localize::{prepare_scene, PreparedScene, SceneConfig};
-    use crate::pose::sample::sample_surface_spacing;
+    use crate::pose::localize::PreparedScene;
+    use crate::pose::metrics::pose_error;
+    use crate::pose::planar::tests::{model, prepared_on_table};
     use crate::pose::synth;
-
-    fn model(mesh: &crate::pose::mesh::Mesh) -> Model {
-        Model::from_cloud(&sample_surface_spacing(mesh, 0.002, 400_000, 1, "part").unwrap())
-            .unwrap()
-    }
 
     /// Translation (mm) and rotation (deg) between two poses.
     fn error(a: &Isometry3<f64>, b: &Isometry3<f64>) -> (f64, f64) {
-        let d = a.inverse() * b;
-        (
-            (a.translation.vector - b.translation.vector).norm() * 1e3,
-            d.rotation.angle().to_degrees(),
-        )
+        let (m, r) = pose_error(a, b);
+        (m * 1e3, r.to_degrees())
     }
 
-    /// The capture of `meshes` (each with its `T_camera_mesh`) by a camera at `t_camera_table`,
-    /// prepared in the table's frame as the pipeline prepares one.
+    /// The capture of `meshes` by a camera at `t_camera_table` with `noise` (m) of depth noise,
+    /// prepared as the pipeline prepares one.
     fn prepared(
         meshes: &[(&crate::pose::mesh::Mesh, Isometry3<f64>)],
         t_camera_table: &Isometry3<f64>,
@@ -578,12 +528,7 @@ mod tests {
             noise,
             ..Default::default()
         };
-        let cloud = synth::scene(meshes, t_camera_table, &opts);
-        let t_table_camera = t_camera_table.inverse();
-        let base = crate::jobs::localize::cloud_in_base(&cloud, &t_table_camera);
-        let mut cfg = SceneConfig::default();
-        cfg.view.t_scene_camera = t_table_camera;
-        prepare_scene(&base, &cfg).unwrap()
+        prepared_on_table(meshes, t_camera_table, &opts)
     }
 
     /// The true pose moved in the plate's plane (part frame): 3 mm, −2 mm and 1.5° about its
@@ -686,16 +631,16 @@ mod tests {
     #[test]
     fn a_window_keeps_the_image_order_of_the_crop() {
         let pts: Vec<[f32; 3]> = (0..12).map(|i| [i as f32, 0.0, 1.0]).collect();
-        assert!(OrderedWindow::new(&pts, 12, 1, |_| true).is_none());
-        assert!(OrderedWindow::new(&pts, 5, 2, |_| true).is_none());
-        // 4 × 3, keep x in 5..=6 (pixels (1,1) and (2,1)) and 9 (pixel (1,2)).
-        let w =
-            OrderedWindow::new(&pts, 4, 3, |p| (5.0..=6.0).contains(&p[0]) || p[0] == 9.0).unwrap();
+        let all: Vec<usize> = (0..12).collect();
+        assert!(OrderedWindow::new(&pts, 12, 1, &all).is_none());
+        assert!(OrderedWindow::new(&pts, 5, 2, &all).is_none());
+        // 4 × 3, keep pixels (1,1), (2,1) and (1,2).
+        let w = OrderedWindow::new(&pts, 4, 3, &[5, 6, 9]).unwrap();
         assert_eq!((w.u0, w.v0, w.width, w.height), (1, 1, 2, 2));
         assert_eq!(w.points[0][0], 5.0);
         assert_eq!(w.points[1][0], 6.0);
         assert_eq!(w.points[2][0], 9.0);
         assert!(w.points[3][0].is_nan());
-        assert!(OrderedWindow::new(&pts, 4, 3, |_| false).is_none());
+        assert!(OrderedWindow::new(&pts, 4, 3, &[]).is_none());
     }
 }

@@ -103,52 +103,80 @@ fn principal(points: &[[f32; 3]], idx: impl Iterator<Item = usize>) -> (V, [f64;
     (c, order.map(|k| e.eigenvalues[k]), axes)
 }
 
-impl PlanarPart {
-    /// The part's two large faces, if the model is near-planar (see [`MAX_THICKNESS_RATIO`]);
-    /// `None` otherwise.
-    pub fn from_model(model: &Model) -> Option<PlanarPart> {
+/// A near-planar model's principal frame: centroid `c0`, least axis `n` (the plate's normal,
+/// either sign), largest axis `a`, and the model's extent along `n` about `c0`.
+pub(super) struct NearPlanar {
+    pub c0: V,
+    pub n: V,
+    pub a: V,
+    pub lo: f64,
+    pub hi: f64,
+}
+
+impl NearPlanar {
+    /// The frame of `model` if it is near-planar (see [`MAX_THICKNESS_RATIO`]) and has a
+    /// normal per point; `None` otherwise.
+    pub(super) fn of(model: &Model) -> Option<NearPlanar> {
         if model.points.len() < 100 || model.normals.len() != model.points.len() {
             return None;
         }
         let (c0, _, axes) = principal(&model.points, 0..model.points.len());
         let (n, a) = (axes.column(0).into_owned(), axes.column(2).into_owned());
         let extent = |axis: &V| {
-            let (lo, hi) = model
+            model
                 .points
                 .iter()
                 .fold((f64::MAX, f64::MIN), |(lo, hi), p| {
                     let s = (v3(p) - c0).dot(axis);
                     (lo.min(s), hi.max(s))
-                });
-            (lo, hi)
+                })
         };
         let (lo, hi) = extent(&n);
         let (mlo, mhi) = extent(&axes.column(1).into_owned());
-        let thickness = hi - lo;
         // The model's points are all finite (`Model::from_cloud` drops the rest).
-        if thickness > MAX_THICKNESS_RATIO * (mhi - mlo) {
-            return None;
-        }
-        let cell = (3.0 * model.spacing).max(0.003);
+        (hi - lo <= MAX_THICKNESS_RATIO * (mhi - mlo)).then_some(NearPlanar { c0, n, a, lo, hi })
+    }
+
+    /// The part's extent along its normal (m).
+    pub(super) fn thickness(&self) -> f64 {
+        self.hi - self.lo
+    }
+
+    /// The samples (point, normal) of the face whose outward normal is `sign · n`: facing
+    /// along it within 15°, in the outer half of the thickness.
+    pub(super) fn face_samples(&self, model: &Model, sign: f64) -> Vec<(V, V)> {
+        let nf = self.n * sign;
+        let outer = if sign > 0.0 { self.hi } else { -self.lo };
         let cos_face = 15f64.to_radians().cos();
+        model
+            .points
+            .iter()
+            .zip(&model.normals)
+            .map(|(p, q)| (v3(p), v3(q)))
+            .filter(|(p, q)| {
+                q.dot(&nf) >= cos_face && (p - self.c0).dot(&nf) >= outer - 0.5 * self.thickness()
+            })
+            .collect()
+    }
+}
+
+impl PlanarPart {
+    /// The part's two large faces, if the model is near-planar (see [`MAX_THICKNESS_RATIO`]);
+    /// `None` otherwise.
+    pub fn from_model(model: &Model) -> Option<PlanarPart> {
+        let near = NearPlanar::of(model)?;
+        let cell = (3.0 * model.spacing).max(0.003);
         let faces = [1.0, -1.0]
             .into_iter()
             .filter_map(|s: f64| {
-                let nf = n * s;
-                // The face's samples: facing along nf, in the outer half of the thickness.
-                let outer = if s > 0.0 { hi } else { -lo };
-                let on_face: Vec<V> = model
-                    .points
-                    .iter()
-                    .zip(&model.normals)
-                    .filter(|(p, q)| {
-                        v3(q).dot(&nf) >= cos_face
-                            && (v3(p) - c0).dot(&nf) >= outer - 0.5 * thickness
-                    })
-                    .map(|(p, _)| v3(p))
+                let on_face: Vec<V> = near
+                    .face_samples(model, s)
+                    .into_iter()
+                    .map(|(p, _)| p)
                     .collect();
                 // The face's samples in its plane, thinned to one per half cell.
-                (on_face.len() >= 50).then(|| Flat::new(nf, a, &on_face, Some(0.5 * cell)))
+                (on_face.len() >= 50)
+                    .then(|| Flat::new(near.n * s, near.a, &on_face, Some(0.5 * cell)))
             })
             .collect::<Vec<_>>();
         (!faces.is_empty()).then_some(PlanarPart {
@@ -404,13 +432,14 @@ impl Overlap {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use crate::pose::localize::{prepare_scene, SceneConfig};
+    use crate::pose::localize::{prepare_scene, PreparedScene, SceneConfig};
     use crate::pose::sample::sample_surface_spacing;
     use crate::pose::synth;
 
-    fn model(mesh: &crate::pose::mesh::Mesh) -> Model {
+    /// `mesh` sampled every 2 mm, as a part's model.
+    pub(crate) fn model(mesh: &crate::pose::mesh::Mesh) -> Model {
         Model::from_cloud(&sample_surface_spacing(mesh, 0.002, 400_000, 1, "part").unwrap())
             .unwrap()
     }
@@ -424,23 +453,32 @@ mod tests {
         )
     }
 
-    /// `part`'s face matches in the capture of `meshes` (each with its `T_camera_mesh`) by a
-    /// camera at `t_camera_table`, taken in the table's frame with normals estimated there, as
-    /// the pipeline prepares a capture.
-    fn matches_on_table(
-        part: &PlanarPart,
+    /// The capture of `meshes` (each with its `T_camera_mesh`) by a camera at
+    /// `t_camera_table`, taken in the table's frame with normals estimated there, as the
+    /// pipeline prepares a capture.
+    pub(crate) fn prepared_on_table(
         meshes: &[(&crate::pose::mesh::Mesh, Isometry3<f64>)],
         t_camera_table: &Isometry3<f64>,
         opts: &synth::SceneOptions,
-    ) -> Vec<PlanarMatch> {
+    ) -> PreparedScene {
         let cloud = synth::scene(meshes, t_camera_table, opts);
         let t_table_camera = t_camera_table.inverse();
         let mut base = crate::jobs::localize::cloud_in_base(&cloud, &t_table_camera);
         base.normals = None;
         let mut cfg = SceneConfig::default();
         cfg.view.t_scene_camera = t_table_camera;
-        let scene = prepare_scene(&base, &cfg).unwrap();
-        part.hypotheses(&scene.target, &t_table_camera.translation.vector)
+        prepare_scene(&base, &cfg).unwrap()
+    }
+
+    /// `part`'s face matches in that capture ([`prepared_on_table`]).
+    fn matches_on_table(
+        part: &PlanarPart,
+        meshes: &[(&crate::pose::mesh::Mesh, Isometry3<f64>)],
+        t_camera_table: &Isometry3<f64>,
+        opts: &synth::SceneOptions,
+    ) -> Vec<PlanarMatch> {
+        let scene = prepared_on_table(meshes, t_camera_table, opts);
+        part.hypotheses(&scene.target, &scene.view.t_scene_camera.translation.vector)
     }
 
     #[test]
